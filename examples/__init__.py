@@ -1,0 +1,1 @@
+"""Package marker: the example plant files, installed as ude_design._examples."""

@@ -1,0 +1,90 @@
+"""The ``ude-design`` command line: argument parsing only.
+
+Each verb calls one stage function and prints its result; the logic lives in
+the stages. Errors a user can cause print one line ``error: ...`` on stderr and
+exit with code 2, without a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import warnings
+from typing import Sequence
+
+from . import __version__
+from .errors import UdeDesignError
+
+__all__ = ["main"]
+
+
+def _print_json(obj) -> None:
+    print(json.dumps(obj, indent=2, sort_keys=False, allow_nan=False, default=_json_default))
+
+
+def _json_default(value):
+    import numpy as np
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"cannot serialise {type(value).__name__}")
+
+
+# --------------------------------------------------------------------- verbs
+def _cmd_analyze(args) -> int:
+    from .plantfile import load_plant_file
+    from .report_text import analysis_text
+
+    analysis = _analyze(load_plant_file(args.plant))
+    if args.json:
+        _print_json(analysis.to_dict())
+    else:
+        print(analysis_text(analysis))
+    return 0
+
+
+def _analyze(pf):
+    from .analysis import analyze
+    from .settings import analysis_options
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return analyze(pf.plant, **analysis_options(pf.design))
+
+
+# ---------------------------------------------------------------------- main
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="ude-design",
+        description="From a symbolic plant to a verified UDE-based controller in embedded C.",
+    )
+    parser.add_argument("--version", action="version", version=f"ude-design {__version__}")
+    sub = parser.add_subparsers(dest="verb", metavar="VERB")
+    sub.required = True
+
+    p = sub.add_parser("analyze", help="Lie derivatives, relative degree, zero dynamics, UDE form")
+    p.add_argument("plant", metavar="PLANT", help="built-in name (wing-rock, srv02) or plant file")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_cmd_analyze)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``ude-design``; returns the exit code."""
+    parser = _parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except UdeDesignError as exc:
+        message = " ".join(str(exc).split())
+        print(f"error: {message}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -309,13 +309,18 @@ class _Numeric:
         return x0 + rng.uniform(-0.7, 0.7, size=(count, self.plant.n)) * scale
 
 
+def _exact_zero(expr: sp.Expr) -> bool:
+    """``0``, also as a Float (``Float(0.0) == 0`` is False in SymPy)."""
+    return expr == 0 or (expr.is_Number and not expr)
+
+
 def _vanishes(expr: sp.Expr, tape: Tape, nominal_subs: dict, num: _Numeric,
               notes: list, what: str) -> bool:
     """Decide whether ``expr`` (a tape expression) is identically zero."""
     if expr == 0:
         return True
     prog = tape.program([expr]).xreplace(nominal_subs)
-    if prog.results[0] == 0:
+    if _exact_zero(prog.results[0]):
         return True
     fn = num.function(prog)
     values = []
@@ -329,7 +334,7 @@ def _vanishes(expr: sp.Expr, tape: Tape, nominal_subs: dict, num: _Numeric,
         raise AnalysisError(f"{what} could not be evaluated near the operating point (domain errors)")
     if prog.inline_size() <= SOLVE_SIZE_LIMIT:
         simplified = sp.simplify(prog.inline()[0])
-        if simplified == 0:
+        if _exact_zero(simplified):
             return True
     notes.append(f"{what} vanished at {len(values)} random points and is taken as identically zero")
     return True
@@ -626,12 +631,20 @@ def analyze(plant: Plant, *, known_linear="jacobian", b0="nominal") -> Analysis:
             + [ch[lam] for ch, lam in zip(chains_t, lams)]
             + [e for row in rows_t for e in row]
         )
-        for i, (ch, lam) in enumerate(zip(chains_t, lams)):
+        check = (tape_t, chains_t, plant.model("true")[1], {})
+    else:
+        true_prog = _substituted(symbolic, dict(plant.true), _tape_prefix(plant, "wt"))
+        # the real plant's parameters may give it a lower relative degree too
+        differs = any(tv != nv for tv, nv in zip(plant.true_values, plant.nominal_values))
+        check = (tape, chains, plant.model("symbolic")[1], dict(plant.true)) if differs else None
+    if check is not None:
+        tape_c, chains_c, g_c, subs_c = check
+        for i, (ch, lam) in enumerate(zip(chains_c, lams)):
             for k in range(lam - 1):
-                lg = [tape_t.tangent(ch[k], {x: tape_t.intern(row[j]) for x, row in
-                                             zip(plant.states, plant.model("true")[1]) if row[j] != 0},
+                lg = [tape_c.tangent(ch[k], {x: tape_c.intern(row[j]) for x, row in
+                                             zip(plant.states, g_c) if row[j] != 0},
                                      ("g", j)) for j in range(m)]
-                if not all(_vanishes(e, tape_t, {}, num, notes, f"real plant L_g L_f^{k} c{i + 1}")
+                if not all(_vanishes(e, tape_c, subs_c, num, notes, f"real plant L_g L_f^{k} c{i + 1}")
                            for e in lg):
                     warn_list.append(
                         f"the real plant's output {plant.output_names[i]!r} has a lower relative "
@@ -639,8 +652,6 @@ def analyze(plant: Plant, *, known_linear="jacobian", b0="nominal") -> Analysis:
                         "through lower derivatives"
                     )
                     break
-    else:
-        true_prog = _substituted(symbolic, dict(plant.true), _tape_prefix(plant, "wt"))
     xi_true, a_true, b_true = split(true_prog)
 
     # ---- numbers at the operating point

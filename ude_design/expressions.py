@@ -45,6 +45,10 @@ CONSTANTS = {"pi": sp.pi, "E": sp.E}
 #: Longer strings are refused before parsing.
 MAX_EXPRESSION_LENGTH = 20000
 
+#: Powers of exact numbers are evaluated exactly by SymPy; results larger than
+#: this many bits (``10**10**8`` would take minutes) are refused.
+MAX_EXACT_POWER_BITS = 1 << 16
+
 _BINOPS = {
     ast.Add: lambda a, b: a + b,
     ast.Sub: lambda a, b: a - b,
@@ -101,7 +105,12 @@ def parse_expression(text: str, what: str, symbols: Mapping[str, sp.Symbol]) -> 
         tree = ast.parse(text.strip(), mode="eval")
     except SyntaxError as exc:
         raise ExpressionError(f"{what}: syntax error in {text!r} ({exc.msg})") from None
-    return _Translator(what, text, symbols).visit(tree.body)
+    except (RecursionError, MemoryError):
+        raise ExpressionError(f"{what}: expression nested too deeply") from None
+    try:
+        return _Translator(what, text, symbols).visit(tree.body)
+    except RecursionError:
+        raise ExpressionError(f"{what}: expression nested too deeply") from None
 
 
 class _Translator:
@@ -122,7 +131,10 @@ class _Translator:
             op = _BINOPS.get(type(node.op))
             if op is None:
                 self.fail(f"operator {type(node.op).__name__} is not allowed (use + - * / **)")
-            return op(self.visit(node.left), self.visit(node.right))
+            left, right = self.visit(node.left), self.visit(node.right)
+            if isinstance(node.op, ast.Pow):
+                self.check_power(left, right)
+            return op(left, right)
         if isinstance(node, ast.UnaryOp):
             if isinstance(node.op, ast.USub):
                 return -self.visit(node.operand)
@@ -136,6 +148,13 @@ class _Translator:
         if isinstance(node, ast.Subscript):
             self.fail("subscripts are not allowed")
         self.fail(f"{type(node).__name__} is not allowed (only numbers, names, + - * / ** and functions)")
+
+    def check_power(self, base, exponent):
+        if not (base.is_Rational and exponent.is_Rational) or abs(base) == 1 or base == 0:
+            return
+        bits = max(int(abs(base.p)).bit_length(), int(base.q).bit_length())
+        if abs(exponent) * bits > MAX_EXACT_POWER_BITS:
+            self.fail(f"the power ({sp.sstr(base)})**({sp.sstr(exponent)}) is too large to evaluate")
 
     def name(self, ident: str):
         if ident in self.symbols:

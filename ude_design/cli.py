@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import warnings
 from typing import Sequence
@@ -54,6 +55,57 @@ def _analyze(pf):
         return analyze(pf.plant, **analysis_options(pf.design))
 
 
+def _design_overrides(args) -> dict:
+    from .design import parse_pole_list
+    from .errors import DesignError
+
+    out = {}
+    if getattr(args, "observer_poles", None):
+        out["observer_poles"] = parse_pole_list(args.observer_poles, "--observer-poles")
+    if getattr(args, "outer_poles", None):
+        out["outer_poles"] = parse_pole_list(args.outer_poles, "--outer-poles")
+    for key in ("tau", "sample_time"):
+        text = getattr(args, key, None)
+        if text is not None:
+            try:
+                value = float(text)
+            except ValueError:
+                raise DesignError(f"--{key.replace('_', '-')}: {text!r} is not a number") from None
+            if not value > 0 or value == float("inf"):
+                raise DesignError(f"--{key.replace('_', '-')} must be a positive number, got {text}")
+            out[key] = value
+    if getattr(args, "discretization", None):
+        out["discretization"] = args.discretization
+    if getattr(args, "structure", None):
+        out["structure"] = args.structure
+    return out
+
+
+def _add_design_options(p) -> None:
+    p.add_argument("--observer-poles", metavar="P1,P2,...",
+                   help="observer poles, comma-separated, Python complex syntax (-50,-50)")
+    p.add_argument("--outer-poles", metavar="P1,P2,...",
+                   help="outer-loop poles, e.g. --outer-poles=-2+1.5j,-2-1.5j")
+    p.add_argument("--tau", metavar="SECONDS", help="UDE filter time constant")
+    p.add_argument("--sample-time", metavar="SECONDS", help="controller sample time")
+    p.add_argument("--discretization", metavar="METHOD",
+                   help="euler | tustin | zoh | rk4")
+    p.add_argument("--structure", metavar="NAME",
+                   help="iol | iol_ude | iol_udem | observer_iol_udem")
+
+
+def _cmd_design(args) -> int:
+    from .pipeline import load_design
+    from .summary import design_dict, design_text
+
+    _, d, st = load_design(args.plant, **_design_overrides(args))
+    if args.json:
+        _print_json(design_dict(d, st))
+    else:
+        print(design_text(d, st))
+    return 0
+
+
 # ---------------------------------------------------------------------- main
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
@@ -68,6 +120,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("plant", metavar="PLANT", help="built-in name (wing-rock, srv02) or plant file")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_analyze)
+
+    p = sub.add_parser("design", help="gains, poles, eigenvalues of eq. 36 and of the loop as implemented")
+    p.add_argument("plant", metavar="PLANT", help="built-in name (wing-rock, srv02) or plant file")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    _add_design_options(p)
+    p.set_defaults(func=_cmd_design)
     return parser
 
 
@@ -81,6 +139,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         message = " ".join(str(exc).split())
         print(f"error: {message}", file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        try:
+            sys.stdout = open(os.devnull, "w")
+        except OSError:
+            pass
+        return 0
     except KeyboardInterrupt:
         print("error: interrupted", file=sys.stderr)
         return 130

@@ -137,10 +137,17 @@ def build_controller(analysis: Analysis, structure: str, *, m_gains, L, tau, ord
     def r_i(i, k):
         return ref[roff[i] + k]
 
+    shared: list = []
+
+    def assign(name, expr):
+        sym = sp.Symbol(name, real=True)
+        shared.append((sym, sp.sympify(expr)))
+        return sym
+
     def outer(i, ybar_i):
         lam = lams[i]
-        return r_i(i, lam) + sum((m_gains[i][k] * (r_i(i, k) - ybar_i[k]) for k in range(lam)),
-                                 sp.Integer(0))
+        return assign(f"v{i}", r_i(i, lam) + sum(
+            (m_gains[i][k] * (r_i(i, k) - ybar_i[k]) for k in range(lam)), sp.Integer(0)))
 
     xoff = [sum(lams[:i]) for i in range(m)]
     base = Program()
@@ -158,6 +165,12 @@ def build_controller(analysis: Analysis, structure: str, *, m_gains, L, tau, ord
         meas_doc = tuple(_describe(plant, x) for x in plant.states)
         sub = dict(zip(plant.states, meas))
         prog = analysis.xi.concat(analysis.a).concat(analysis.b).xreplace(sub)
+        floats: set = set()
+        for _, e in prog.assignments:
+            floats |= e.atoms(sp.Float)
+        for e in prog.results:
+            floats |= e.atoms(sp.Float)
+        prog = prog.xreplace({f: _rat(f) for f in floats})  # exact, so that B B^-1 cancels
         nx = len(analysis.xi)
         ybar_all = list(prog.results[:nx])
         a_x = list(prog.results[nx:nx + m])
@@ -179,7 +192,7 @@ def build_controller(analysis: Analysis, structure: str, *, m_gains, L, tau, ord
             for i in range(m):
                 k = order[i]
                 xi_s = s[pos]
-                z = [ybars[i][-1] - xi_s] + list(s[pos + 1:pos + k])
+                z = [assign(f"z{i}", ybars[i][-1] - xi_s)] + list(s[pos + 1:pos + k])
                 coef = [sp.Integer(comb(k, j)) / _rat(tau[i]) ** j for j in range(1, k + 1)]
                 d_list.append(sum((c * zj for c, zj in zip(coef, z)), sp.Integer(0)))
                 pos += k
@@ -200,7 +213,7 @@ def build_controller(analysis: Analysis, structure: str, *, m_gains, L, tau, ord
                 else:
                     xi_dot = v[i]
                 sdot.append(xi_dot)
-                z1 = ybars[i][-1] - s[pos]
+                z1 = sp.Symbol(f"z{i}", real=True)
                 for j in range(1, k):
                     sdot.append(z1 if j == 1 else s[pos + j - 1])
                 s_exprs_init.append(ybars[i][-1])
@@ -226,7 +239,7 @@ def build_controller(analysis: Analysis, structure: str, *, m_gains, L, tau, ord
             d_list, pos = [], 0
             for i in range(m):
                 k = order[i]
-                z = [ybars[i][-1] - s[pos]] + list(s[pos + 1:pos + k])
+                z = [assign(f"z{i}", ybars[i][-1] - s[pos])] + list(s[pos + 1:pos + k])
                 coef = [sp.Integer(comb(k, j)) / _rat(tau[i]) ** j for j in range(1, k + 1)]
                 d_list.append(sum((c * zj for c, zj in zip(coef, z)), sp.Integer(0)))
                 pos += k
@@ -239,7 +252,7 @@ def build_controller(analysis: Analysis, structure: str, *, m_gains, L, tau, ord
                 xi_dot = ay + w_applied[i] + d_list[i] if realisation == "applied_input" else v[i]
                 sdot.append(xi_dot)
                 for j in range(1, k):
-                    sdot.append(ybars[i][-1] - s[pos] if j == 1 else s[pos + j - 1])
+                    sdot.append(sp.Symbol(f"z{i}", real=True) if j == 1 else s[pos + j - 1])
                 s_exprs_init.append(ybars[i][-1])
                 s_exprs_init.extend([sp.Integer(0)] * (k - 1))
                 state_doc.append(f"UDE integrator xi for {names[i]} (eq. 24)")
@@ -266,7 +279,7 @@ def build_controller(analysis: Analysis, structure: str, *, m_gains, L, tau, ord
             w_applied = B0 * sp.Matrix(ua)
             for i in range(m):
                 lam, k = lams[i], order[i]
-                e = meas[i] - yhat[i][0]
+                e = assign(f"e{i}", meas[i] - yhat[i][0])
                 no_corr[meas[i]] = yhat[i][0]
                 ay = sum((a_rows[i][k2] * yhat[i][k2] for k2 in range(lam)), sp.Integer(0))
                 for kk in range(lam - 1):
@@ -293,6 +306,7 @@ def build_controller(analysis: Analysis, structure: str, *, m_gains, L, tau, ord
                                     sp.Integer(0)) - d_list[i] for i in range(m)])
         u = list(Binv * rhs)
 
+    base = Program(base.assignments + tuple(shared), ())
     uses_ref = realisation == "paper"
     if uses_ref:
         # the paper's form: everything driven by the computed u (eqs. 24, 27)

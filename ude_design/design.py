@@ -112,6 +112,8 @@ class DesignSpec:
             spec = replace(spec, discretization=discretization)
         if structure is not None:
             spec = replace(spec, structure=structure)
+            if structure != "observer_iol_udem" and observer_poles is None:
+                spec = replace(spec, observer=None)
         return spec
 
 
@@ -328,7 +330,11 @@ def design(analysis: Analysis, spec: DesignSpec | None = None) -> Design:
 
     if spec.structure == "observer_iol_udem":
         for i in range(m):
-            slowest_obs = min(abs(z.real) for z in obs_ach[i]) if obs_ach[i] else 0.0
+            # the requested poles are placed exactly (polynomial matching); the
+            # eigenvalues of A_p - L C_p split repeated poles by ~eps^(1/lam), which
+            # made an observer exactly at the guideline's limit look slower
+            placed = obs_ach[i] if "implemented_poles" in (obs_specs[i] or {}) else obs_req[i]
+            slowest_obs = min(abs(z.real) for z in placed) if placed else 0.0
             if slowest_obs < 1.0 / taus[i] * (1 - 1e-9):
                 warn.append(
                     f"output {plant.output_names[i]!r}: the observer (slowest pole {slowest_obs:.4g} "

@@ -101,3 +101,70 @@ def numeric_pair(A: np.ndarray, T: float, method: str) -> tuple[np.ndarray, np.n
     aug[:n, n:] = I * T
     E = scipy.linalg.expm(aug)
     return E[:n, :n], E[:n, n:]
+
+
+# --------------------------------------------------------------------------- step
+from dataclasses import dataclass  # noqa: E402
+
+
+@dataclass(frozen=True)
+class DiscreteStep:
+    """The sampled controller as SymPy expressions (the math of the generated C).
+
+    Symbols are those of the :class:`~ude_design.controller.ControllerModel`;
+    ``base`` holds shared assignments. ``u`` is before saturation.
+
+    Attributes
+    ----------
+    u, d_hat : tuple
+        ``kappa(s_k, meas_k, ref_k)`` and the estimate of this sample.
+    x_next : tuple
+        ``Phi(s_k, meas_k, ref_k, ua_k)``.
+    x_next_fused : tuple
+        ``x_next`` with ``ua = u`` (no saturation): what ``step`` computes.
+    singular : sympy.Expr or None
+        ``det B(x)`` (``iol``, ``iol_ude``).
+    init : tuple
+        ``s_0(meas_0)``.
+    A_d, B_d : sympy.Matrix
+    """
+
+    method: str
+    sample_time: float
+    base: object
+    u: tuple
+    d_hat: tuple
+    x_next: tuple
+    x_next_fused: tuple
+    singular: object
+    init: tuple
+    A_d: object
+    B_d: object
+
+
+def discrete_step(controller, T: float, method: str) -> DiscreteStep:
+    """The discrete controller of :func:`exact_pair` applied to ``controller``."""
+    _check(method)
+    c = controller
+    n = c.nstate
+    Tq = sp.Rational(repr(float(T)))
+    sdot = sp.Matrix(c.sdot) if n else sp.zeros(0, 1)
+    if n:
+        A = sdot.jacobian(sp.Matrix(c.s))
+        if any(e.free_symbols for e in A):
+            raise DesignError("the controller is not affine in its state (internal error)")
+    else:
+        A = sp.zeros(0, 0)
+    Ad, Bd = exact_pair(A, T, method)
+    svec = sp.Matrix(c.s) if n else sp.zeros(0, 1)
+    if method == "euler":
+        x_next = [c.s[i] + Tq * c.sdot[i] for i in range(n)]
+    else:
+        h = sdot.xreplace({s: sp.Integer(0) for s in c.s})
+        nxt = Ad * svec + Bd * h
+        x_next = [sp.expand(nxt[i]) if False else nxt[i] for i in range(n)]
+    to_u = dict(zip(c.ua, c.u))
+    fused = tuple(sp.sympify(e).xreplace(to_u) for e in x_next)
+    return DiscreteStep(method=method, sample_time=float(T), base=c.base, u=c.u, d_hat=c.d_hat,
+                        x_next=tuple(sp.sympify(e) for e in x_next), x_next_fused=fused,
+                        singular=c.singular, init=c.init, A_d=Ad, B_d=Bd)

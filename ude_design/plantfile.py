@@ -204,6 +204,8 @@ def load_plant_file(spec: str | Path) -> PlantFile:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise PlantFileError(f"{path}: cannot be read ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise PlantFileError(f"{path}: is not UTF-8 text (byte {exc.start})") from None
     try:
         doc: dict[str, Any] = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -259,10 +259,16 @@ def _margins(ctrl, plant) -> dict:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             gm, pmj, _, wpc, wgc, _ = control.stability_margins(Lj)
+            _, pm_all, _, _, wgc_all, _ = control.stability_margins(Lj, returnall=True)
         gm_db.append(20 * np.log10(gm) if np.isfinite(gm) and gm > 0 else float("inf"))
         pm.append(float(pmj) if np.isfinite(pmj) else float("inf"))
-        dm.append(float(np.deg2rad(pmj) / wgc) if np.isfinite(pmj) and np.isfinite(wgc) and wgc > 0
-                  else float("inf"))
+        # delay margin: the smallest delay that rotates some gain crossover onto -1,
+        # i.e. min over crossovers of (PM mod 360 deg)/w_c; a negative PM (stable loop
+        # around an unstable plant) needs 360 deg + PM of lag, never a negative delay
+        delays = [float(np.deg2rad(np.remainder(p, 360.0)) / wc)
+                  for p, wc in zip(np.atleast_1d(pm_all), np.atleast_1d(wgc_all))
+                  if np.isfinite(p) and np.isfinite(wc) and wc > 0]
+        dm.append(min(delays) if delays else float("inf"))
         H = _freq(Lj.A, Lj.B, Lj.C, Lj.D, w)[:, 0, 0]
         ms.append(float(np.max(np.abs(1.0 / (1.0 + H)))))
         mt.append(float(np.max(np.abs(H / (1.0 + H)))))

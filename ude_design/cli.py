@@ -106,6 +106,74 @@ def _cmd_design(args) -> int:
     return 0
 
 
+def _cmd_generate(args) -> int:
+    from pathlib import Path
+
+    from .export import generate_library, write_library
+    from .pipeline import design_of
+    from .plantfile import load_plant_file
+
+    pf = load_plant_file(args.plant)
+    d = design_of(pf, **_design_overrides(args))
+    lib = generate_library(d, args.precision)
+    out = Path(args.output)
+    written = write_library(lib, out, force=args.force)
+    print(f"wrote {len(written)} files to {out}/: " + ", ".join(p.name for p in written))
+    return 0
+
+
+def _cmd_verify(args) -> int:
+    import tempfile
+
+    from .clib import load_controller
+    from .export import generate_library, write_library
+    from .pipeline import design_of
+    from .plantfile import load_plant_file
+    from .stability import analyze_stability
+    from .verify import VerifySettings, verify_library
+
+    pf = load_plant_file(args.plant)
+    d = design_of(pf, **_design_overrides(args))
+    settings = VerifySettings.from_table(pf.verify, pf.plant)
+    if args.samples is not None:
+        from dataclasses import replace
+        settings = replace(settings, samples=args.samples)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        st = analyze_stability(d)
+    results = []
+    precisions = ["double", "float"] if args.precision == "both" else [args.precision]
+    with tempfile.TemporaryDirectory(prefix="ude_verify_") as tmp:
+        for prec in precisions:
+            lib_dir = args.library if args.library else f"{tmp}/{prec}"
+            if not args.library:
+                write_library(generate_library(d, prec), lib_dir)
+            ctl = load_controller(lib_dir)
+            if ctl.manifest["precision"] != prec and args.library:
+                prec = ctl.manifest["precision"]
+            results.append(verify_library(d, ctl, settings, stable=st.stable["discrete"]))
+    passed = all(r.passed for r in results)
+    if args.json:
+        body = results[0].to_dict() if len(results) == 1 else {
+            "passed": passed, "results": [r.to_dict() for r in results]}
+        _print_json(body)
+    else:
+        print(f"verification of {d.name} ({d.structure}):")
+        print(f"  {'check':<34} {'precision':<9} {'measured':>12} {'bound':>12}  verdict")
+        for r in results:
+            s, c = r.step, r.closed_loop
+            print(f"  {'step equivalence (' + str(s.samples) + ' samples)':<34} {r.precision:<9} "
+                  f"{s.max_rel_err:12.3e} {s.bound:12.1e}  {'pass' if s.passed else 'FAIL'}")
+            if c.ran:
+                print(f"  {f'closed loop, {c.duration:g} s, max|du|':<34} {r.precision:<9} "
+                      f"{c.max_abs_u_diff:12.3e} {c.bound * c.max_abs_u:12.3e}  "
+                      f"{'pass' if c.passed else 'FAIL'}")
+            else:
+                print(f"  closed loop: skipped ({c.note})")
+        print("verdict: " + ("PASS" if passed else "FAIL"))
+    return 0 if passed else 1
+
+
 # ---------------------------------------------------------------------- main
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
@@ -126,6 +194,23 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     _add_design_options(p)
     p.set_defaults(func=_cmd_design)
+
+    p = sub.add_parser("generate", help="write the C library of the design")
+    p.add_argument("plant", metavar="PLANT", help="built-in name (wing-rock, srv02) or plant file")
+    p.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--precision", choices=["float", "double"], default="double")
+    p.add_argument("--force", action="store_true", help="overwrite files that are not ours")
+    _add_design_options(p)
+    p.set_defaults(func=_cmd_generate)
+
+    p = sub.add_parser("verify", help="generated C against the symbolic model (host)")
+    p.add_argument("plant", metavar="PLANT", help="built-in name (wing-rock, srv02) or plant file")
+    p.add_argument("--precision", choices=["float", "double", "both"], default="both")
+    p.add_argument("--library", metavar="DIR", help="verify this generated folder instead")
+    p.add_argument("--samples", type=int, metavar="N", help="random samples (default [verify])")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    _add_design_options(p)
+    p.set_defaults(func=_cmd_verify)
     return parser
 
 

@@ -146,8 +146,9 @@ def build_controller(analysis: Analysis, structure: str, *, m_gains, L, tau, ord
 
     def outer(i, ybar_i):
         lam = lams[i]
+        errs = [assign(f"err{i}_{k}", r_i(i, k) - ybar_i[k]) for k in range(lam)]
         return assign(f"v{i}", r_i(i, lam) + sum(
-            (m_gains[i][k] * (r_i(i, k) - ybar_i[k]) for k in range(lam)), sp.Integer(0)))
+            (m_gains[i][k] * errs[k] for k in range(lam)), sp.Integer(0)))
 
     xoff = [sum(lams[:i]) for i in range(m)]
     base = Program()

@@ -500,7 +500,36 @@ def _source(design, graph: ControllerGraph, precision: str, f) -> str:
             "    if (d_hat != NULL) {",
             f"        for (i = 0; i < {NAME}_NY; ++i) {{", "            d_hat[i] = s->d_hat_last[i];", "        }",
             "    }", f"    return rc | {NAME}_ERR_NUMERIC;", "}", ""]
-    return "\n".join(out)
+    return _unroll_checks("\n".join(out), name, {"NMEAS": nm, "NREF": nr, "NU": nu, "NY": ny,
+                                                 "NSTATE": ns})
+
+
+_UNROLL = 8
+
+
+def _unroll_checks(text: str, name: str, sizes: dict) -> str:
+    """Write small finiteness checks out (``isfinite(a[0]) && ...``); drop the helper if unused."""
+    import re
+    NAME = name.upper()
+    pat = re.compile(rf"{name}_finite\((\w+), {NAME}_(\w+)\)")
+
+    def repl(mt):
+        arr, key = mt.group(1), mt.group(2)
+        n = sizes[key]
+        if n > _UNROLL:
+            return mt.group(0)
+        if n == 0:
+            return "1"
+        return "(" + " && ".join(f"isfinite({arr}[{i}])" for i in range(n)) + ")"
+
+    body_start = text.index(f"int {name}_init(")
+    head, body = text[:body_start], text[body_start:]
+    body = pat.sub(repl, body)
+    if f"{name}_finite(" not in body:
+        start = head.index(f"static int {name}_finite(")
+        end = head.index("}\n\n", start) + 3
+        head = head[:start] + head[end:]
+    return head + body
 
 
 def _makefile(name: str, precision: str) -> str:

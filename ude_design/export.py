@@ -398,7 +398,8 @@ def _source(design, graph: ControllerGraph, precision: str, f) -> str:
         out += [f"        if (!({fab}(det) >= {thresh})) {{", f"            rc = {NAME}_ERR_SINGULAR;", "        } else"]
     else:
         out += ["        (void)det;"]
-    out += [f"        if ({name}_finite(uc, {NAME}_NU) && {name}_finite(dh, {NAME}_NY)) {{"]
+    # d_hat enters u (u = B0^-1 (v - a_bar y - d_hat)): a finite u implies a finite d_hat
+    out += [f"        if ({name}_finite(uc, {NAME}_NU)) {{"]
     out += saturate("            ", "uc")
     out += [f"            for (i = 0; i < {NAME}_NU; ++i) {{", "                u[i] = uc[i];", "            }",
             "            if (d_hat != NULL) {",
@@ -477,7 +478,7 @@ def _source(design, graph: ControllerGraph, precision: str, f) -> str:
                                 [f"uc[{i}]" for i in range(nu)]],
                  [[f"xn[{i}]" for i in range(ns)], [f"dh2[{i}]" for i in range(ny)]], "h", "        ")
     out += ["        (void)dh2;", "    }"]
-    ok_cond = f"{name}_finite(uc, {NAME}_NU) && {name}_finite(dh, {NAME}_NY)"
+    ok_cond = f"{name}_finite(uc, {NAME}_NU)"
     if ns:
         ok_cond += f" && {name}_finite(xn, {NAME}_NSTATE)"
     out += [f"    if ({ok_cond}) {{"]
@@ -508,27 +509,43 @@ _UNROLL = 8
 
 
 def _unroll_checks(text: str, name: str, sizes: dict) -> str:
-    """Write small finiteness checks out (``isfinite(a[0]) && ...``); drop the helper if unused."""
+    """Finiteness checks as macros: written out (``isfinite(a[0]) && ...``) for speed,
+    or calls of one small helper when the build optimises for size (``-Os``)."""
     import re
     NAME = name.upper()
     pat = re.compile(rf"{name}_finite\((\w+), {NAME}_(\w+)\)")
+    used: set = set()
 
     def repl(mt):
         arr, key = mt.group(1), mt.group(2)
         n = sizes[key]
-        if n > _UNROLL:
-            return mt.group(0)
         if n == 0:
             return "1"
-        return "(" + " && ".join(f"isfinite({arr}[{i}])" for i in range(n)) + ")"
+        used.add(n)
+        return f"{NAME}_FINITE{n}({arr})"
 
     body_start = text.index(f"int {name}_init(")
     head, body = text[:body_start], text[body_start:]
     body = pat.sub(repl, body)
-    if f"{name}_finite(" not in body:
-        start = head.index(f"static int {name}_finite(")
-        end = head.index("}\n\n", start) + 3
-        head = head[:start] + head[end:]
+    start = head.index(f"static int {name}_finite(")
+    end = head.index("}\n\n", start) + 3
+    helper = head[start:end]
+    macros = ["/* Finiteness checks: one helper when optimising for size, written out otherwise. */",
+              "#if defined(__OPTIMIZE_SIZE__)", helper.rstrip("\n")]
+    macros += [f"#define {NAME}_FINITE{n}(v) {name}_finite((v), {n})" for n in sorted(used)]
+    macros.append("#else")
+    for n in sorted(used):
+        if n > _UNROLL:
+            macros.append(f"static int {name}_finite{n}(const {name}_real v[])")
+            macros += ["{", "    int i;", f"    for (i = 0; i < {n}; ++i) {{",
+                       "        if (!isfinite(v[i])) {", "            return 0;", "        }", "    }",
+                       "    return 1;", "}"]
+            macros.append(f"#define {NAME}_FINITE{n}(v) {name}_finite{n}(v)")
+        else:
+            macros.append(f"#define {NAME}_FINITE{n}(v) ("
+                          + " && ".join(f"isfinite((v)[{i}])" for i in range(n)) + ")")
+    macros += ["#endif", "", ""]
+    head = head[:start] + "\n".join(macros) + head[end:]
     return head + body
 
 

@@ -29,7 +29,6 @@ from math import factorial
 
 import mpmath
 import numpy as np
-import scipy.linalg
 import sympy as sp
 
 from .errors import DesignError
@@ -99,8 +98,31 @@ def numeric_pair(A: np.ndarray, T: float, method: str) -> tuple[np.ndarray, np.n
     aug = np.zeros((2 * n, 2 * n))
     aug[:n, :n] = A * T
     aug[:n, n:] = I * T
-    E = scipy.linalg.expm(aug)
+    E = expm_small(aug)
     return E[:n, :n], E[:n, n:]
+
+
+def expm_small(M: np.ndarray) -> np.ndarray:
+    """``e^M`` of a small matrix: scaling and squaring with an order-16 Taylor series.
+
+    Much cheaper than a general routine for the 2-10 state matrices scanned in
+    the stability analysis, and accurate to rounding for them.
+    """
+    M = np.asarray(M, float)
+    n = M.shape[0]
+    if n == 0:
+        return np.zeros((0, 0))
+    norm = float(np.max(np.sum(np.abs(M), axis=1)))
+    s = max(0, int(np.ceil(np.log2(norm / 0.25))) if norm > 0 else 0)
+    X = M / (2.0 ** s)
+    E = np.eye(n)
+    term = np.eye(n)
+    for k in range(1, 17):
+        term = term @ X / k
+        E = E + term
+    for _ in range(s):
+        E = E @ E
+    return E
 
 
 # --------------------------------------------------------------------------- step

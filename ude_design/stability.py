@@ -36,7 +36,7 @@ import scipy.linalg
 from scipy.optimize import linear_sum_assignment
 
 from .analysis import UdeDesignWarning
-from .discretize import METHODS, numeric_pair
+from .discretize import METHODS, expm_small, numeric_pair
 from .linear import closed_loop, linear_controller, linear_plant
 
 __all__ = ["Stability", "analyze_stability", "paper_eq36_matrix", "discrete_closed_loop",
@@ -131,7 +131,7 @@ def discrete_closed_loop(ctrl, plant, T: float, method: str) -> np.ndarray:
     aug = np.zeros((n + nu, n + nu))
     aug[:n, :n] = plant.A * T
     aug[:n, n:] = plant.B * T
-    E = scipy.linalg.expm(aug)
+    E = expm_small(aug)
     Phi, Gam = E[:n, :n], E[:n, n:]
     ns = ctrl.A.shape[0]
     M = plant.M

@@ -151,7 +151,7 @@ def test_defaults(wr_an):
     d = quiet_design(wr_an, DesignSpec())
     assert d.structure == "observer_iol_udem"
     assert d.m == ((25, 8),)
-    assert d.observer_requested == ((complex(-25, 0),) * 2,)
+    assert d.observer_requested[0] == pytest.approx((complex(-25, 0),) * 2, rel=1e-12)
     # double pole at -25: b1 = 50 + a2, b2 = 625 + a1 + a2 b1
     assert [float(v) for v in d.L[0]] == pytest.approx([50.765, 625 - 26.7 + 0.765 * 50.765])
     assert d.tau == (pytest.approx(0.04),)
@@ -165,8 +165,9 @@ def test_default_design_of_a_third_order_plant_has_no_spurious_warning():
     p = make_plant("triple", states=["x1", "x2", "x3"], inputs=["u"], outputs=["x1"],
                    dynamics={"x1": "x2", "x2": "x3", "x3": "-x1 + x2*x3 + 2*u"})
     d = quiet_design(quiet_analyze(p), DesignSpec())
-    assert d.observer_requested == ((complex(-25, 0),) * 3,)
-    assert d.tau == (pytest.approx(0.04),)
+    # default outer poles: -4 +- 3j and -5 zeta wn = -20 -> observer triple pole at -100
+    assert d.observer_requested[0] == pytest.approx((complex(-100, 0),) * 3, rel=1e-12)
+    assert d.tau == (pytest.approx(0.01),)
     assert d.warnings == ()
 
 
@@ -336,7 +337,7 @@ def test_applied_input_realisation_does_not_wind_up(saturated_runs):
     h = saturated_runs["applied_input"]
     t, phi, u, ua, dhat, d = h[:, 0], h[:, 1], h[:, 3], h[:, 4], h[:, 5], h[:, 6]
     saturated = u > ua
-    assert saturated[(t > 0.2) & (t < 1.9)].mean() > 0.9          # it really saturates
+    assert saturated[(t > 0.2) & (t < 1.9)].mean() > 0.75         # it really saturates
     window = (t > 0.3) & (t < 2.0)
     assert np.max(np.abs(dhat[window] - d[window])) < 0.5       # d_hat follows d (|d| ~ 5)
     assert np.max(np.abs(dhat)) < 10

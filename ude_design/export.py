@@ -450,6 +450,9 @@ def _source(design, graph: ControllerGraph, precision: str, f) -> str:
             f"    {R} uc[{NAME}_NU], dh[{NAME}_NY];"]
     if ns:
         out.append(f"    {R} xn[{NAME}_NSTATE];")
+    if sat:
+        # a non-finite computed u is a numeric fault even though saturation would clip it
+        out.append("    int u_ok = 1;  /* the computed u is finite before saturation */")
     out += [f"    if (rc == {NAME}_OK) {{", f"        {R} det;"]
     if graph.fused is not None:
         out += block(graph.fused, [xin, min_, rin],
@@ -459,6 +462,8 @@ def _source(design, graph: ControllerGraph, precision: str, f) -> str:
         out += block(graph.output, [xin, min_, rin], [[f"uc[{i}]" for i in range(nu)],
                                                       [f"dh[{i}]" for i in range(ny)], ["det"]],
                      "o", "        ")
+        if sat:
+            out += [f"        u_ok = {name}_finite(uc, {NAME}_NU);"]
         out += saturate("        ", "uc")
         out += [f"        {R} dh2[{NAME}_NY];"]
         out += block(graph.update, [xin, min_, rin, [f"uc[{i}]" for i in range(nu)]],
@@ -473,12 +478,14 @@ def _source(design, graph: ControllerGraph, precision: str, f) -> str:
             f"        {R} dh2[{NAME}_NY];",
             f"        for (i = 0; i < {NAME}_NU; ++i) {{", "            uc[i] = s->u_last[i];", "        }",
             f"        for (i = 0; i < {NAME}_NY; ++i) {{", "            dh[i] = s->d_hat_last[i];", "        }"]
+    if sat:
+        out += ["        u_ok = 1;"]
     out += m_eff_lines("        ")
     out += block(graph.update, [xin, [f"m[{i}]" for i in range(nm)], [f"r[{i}]" for i in range(nr)],
                                 [f"uc[{i}]" for i in range(nu)]],
                  [[f"xn[{i}]" for i in range(ns)], [f"dh2[{i}]" for i in range(ny)]], "h", "        ")
     out += ["        (void)dh2;", "    }"]
-    ok_cond = f"{name}_finite(uc, {NAME}_NU)"
+    ok_cond = ("u_ok && " if sat else "") + f"{name}_finite(uc, {NAME}_NU)"
     if ns:
         ok_cond += f" && {name}_finite(xn, {NAME}_NSTATE)"
     out += [f"    if ({ok_cond}) {{"]

@@ -10,7 +10,7 @@ from __future__ import annotations
 import importlib.resources
 from pathlib import Path
 
-__all__ = ["codegen_dir", "examples_dir"]
+__all__ = ["codegen_dir", "examples_dir", "baseline_dir"]
 
 _REPO = Path(__file__).resolve().parents[1]
 
@@ -33,3 +33,8 @@ def codegen_dir() -> Path:
 def examples_dir() -> Path:
     """The ``examples/`` directory (plant files, built-in plants among them)."""
     return _data_dir("ude_design._examples", "examples")
+
+
+def baseline_dir() -> Path:
+    """``benchmarks/baseline/``: the hand-written wing-rock controller (size and speed reference)."""
+    return _data_dir("ude_design._baseline", "benchmarks/baseline")

@@ -20,7 +20,6 @@ A library is a directory holding ``<name>.h`` and ``<name>.c`` with the API of
 from __future__ import annotations
 
 import dataclasses
-import importlib.resources
 import re
 import shutil
 import subprocess
@@ -29,6 +28,9 @@ from pathlib import Path
 from typing import Iterable, Sequence
 
 import numpy as np
+
+from .errors import BuildError
+from .resources import codegen_dir
 
 __all__ = [
     "ARM_FLAGS",
@@ -96,11 +98,11 @@ _PIL_EXIT_MEANING = {
 # --------------------------------------------------------------------------- errors
 
 
-class TargetToolchainMissing(RuntimeError):
+class TargetToolchainMissing(BuildError):
     """arm-none-eabi-gcc, arm-none-eabi-size or qemu-system-arm is not on PATH."""
 
 
-class TargetBuildError(RuntimeError):
+class TargetBuildError(BuildError):
     """A cross-compile or link failed.
 
     Parameters
@@ -117,7 +119,7 @@ class TargetBuildError(RuntimeError):
         super().__init__(f"{' '.join(self.cmd)}\n{output}")
 
 
-class TargetRunError(RuntimeError):
+class TargetRunError(BuildError):
     """The program under QEMU failed, timed out or wrote a malformed result."""
 
 
@@ -271,10 +273,7 @@ def _require_toolchain() -> Toolchain:
 
 def _codegen_dir():
     """The installed ``ude_design._codegen`` resources, or ``codegen/`` of the source tree."""
-    try:
-        return importlib.resources.files("ude_design._codegen")
-    except ModuleNotFoundError:
-        return Path(__file__).resolve().parents[1] / "codegen"
+    return codegen_dir()
 
 
 def _board_text(filename: str) -> str:

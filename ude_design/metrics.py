@@ -1,0 +1,98 @@
+"""Tracking metrics and a verdict judged from one simulated trajectory.
+
+* ``max_abs_error_after_transient``: ``max |r - y|`` over the samples at least
+  ``transient`` seconds after the start and after every step of the reference
+  (a jump of more than 10 % of ``max |r|`` between samples, as in a square wave);
+  the window is reported with the number;
+* ``rms_error``: over the whole run;
+* ``peak_abs_u``;
+* ``rms_d_error``: ``RMS(d - d_hat)`` over ``t >= 0.5 s`` (None for ``iol``,
+  which has no estimator);
+* ``verdict``:
+  ``unstable`` when the run blew up (non-finite, or a state beyond 1e6) or the
+  error envelope of the last quarter exceeds twice that of the third quarter
+  and 10 % of the scale; ``converged`` when the last quarter's ``max |e|`` is at
+  most 2 % of the scale; ``bounded`` otherwise. The scale is
+  ``max(max |r|, |y(0) - r(0)|, 1e-6)``.
+
+All values are in the plant's own units (SI, radians).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["case_metrics"]
+
+
+def case_metrics(res, case_name: str, plant_name: str) -> dict:
+    n = res.completed
+    t = res.t[:n]
+    m = res.y.shape[1]
+    offs = []
+    off = 0
+    for lam in res.lams:
+        offs.append(off)
+        off += lam + 1
+    r = np.column_stack([res.ref[:n, o] for o in offs]) if n else np.zeros((0, m))
+    y = res.y[:n]
+    e = r - y
+    sc = res.scenario
+    jumps = bool(n > 1 and np.any(_jumps(r)))
+    after = _after_transient(t, r, sc.transient)
+    scale = max(float(np.max(np.abs(r))) if r.size else 0.0,
+                float(np.max(np.abs(e[0]))) if n else 0.0, 1e-6)
+    diverged = res.diverged or not np.all(np.isfinite(y))
+    q = max(1, n // 4)
+    ea = np.where(after[:, None], np.abs(e), 0.0) if n else np.abs(e)
+    last = float(np.max(ea[-q:])) if n else np.inf
+    third = float(np.max(ea[-2 * q:-q])) if n >= 2 * q else last
+    if diverged or (last > 2 * third and last > 0.1 * scale):
+        verdict = "unstable"
+    elif last <= 0.02 * scale:
+        verdict = "converged"
+    else:
+        verdict = "bounded"
+    dmask = t >= 0.5
+    rms_d = None
+    if res.structure != "iol" and np.any(dmask):
+        dd = res.d[:n][dmask] - res.d_hat[:n][dmask]
+        rms_d = float(np.sqrt(np.mean(dd ** 2))) if np.all(np.isfinite(dd)) else None
+
+    def fin(v):
+        return float(v) if np.isfinite(v) else None
+    return {
+        "case": case_name,
+        "plant": plant_name,
+        "structure": res.structure,
+        "max_abs_error_after_transient": fin(np.max(np.abs(e[after]))) if np.any(after) else None,
+        "transient_window_s": [sc.transient, sc.duration],
+        "window": (f"t >= {sc.transient:g} s after the start and after each reference step"
+                   if jumps else f"t >= {sc.transient:g} s"),
+        "rms_error": fin(np.sqrt(np.mean(e ** 2))) if n else None,
+        "peak_abs_u": fin(np.max(np.abs(res.u[:n]))) if n else None,
+        "rms_d_error": rms_d,
+        "verdict": verdict,
+        "diverged_at_s": float(res.t[n - 1]) if res.diverged and n else None,
+        "samples": int(n),
+        "faults": int(np.count_nonzero(res.rc[:n])),
+        "settings": sc.to_dict(),
+    }
+
+
+def _jumps(r: np.ndarray) -> np.ndarray:
+    """Sample indices (k >= 1) where some reference jumps by more than 10 % of its range."""
+    if len(r) < 2:
+        return np.zeros(len(r), bool)
+    scale = np.maximum(np.max(np.abs(r), axis=0), 1e-12)
+    jump = np.any(np.abs(np.diff(r, axis=0)) > 0.1 * scale, axis=1)
+    return np.concatenate([[False], jump])
+
+
+def _after_transient(t: np.ndarray, r: np.ndarray, transient: float) -> np.ndarray:
+    if len(t) == 0:
+        return np.zeros(0, bool)
+    start = np.where(_jumps(r), t, -np.inf)
+    start[0] = t[0]
+    last = np.maximum.accumulate(start)
+    return t - last >= transient - 1e-12

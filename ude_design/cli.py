@@ -174,6 +174,99 @@ def _cmd_verify(args) -> int:
     return 0 if passed else 1
 
 
+def _positive_float(text: str, option: str) -> float:
+    from .errors import SimulationError
+    try:
+        v = float(text)
+    except ValueError:
+        raise SimulationError(f"{option}: {text!r} is not a number") from None
+    if not v > 0 or v == float("inf"):
+        raise SimulationError(f"{option} must be a positive number, got {text}")
+    return v
+
+
+def _cmd_run(args) -> int:
+    from .run import run_main
+
+    duration = _positive_float(args.duration, "--duration") if args.duration else None
+    summary = run_main(args.plant, args.output, duration=duration, target=not args.no_target,
+                       **_design_overrides(args))
+    return 0 if summary["verification_passed"] else 1
+
+
+def _cmd_report(args) -> int:
+    import time
+    from pathlib import Path
+
+    from .report import paper_report
+
+    duration = _positive_float(args.duration, "--duration") if args.duration else None
+    t0 = time.perf_counter()
+    out = Path(args.output)
+    outcomes = paper_report(out, duration=duration, progress=print)
+    print(f"{'case':<32} {'structure':<18} {'max|e| after transient':>24} {'peak|u|':>10} verdict")
+    for o in outcomes:
+        m = o.metrics
+        e = m["max_abs_error_after_transient"]
+        print(f"{m['plant'] + '/' + m['case']:<32} {m['structure']:<18} "
+              f"{('%.4g' % e) if e is not None else '-':>24} {m['peak_abs_u']:>10.4g} {m['verdict']}")
+    print(f"wrote {out}/report.md, metrics.json and {len(outcomes)} figures in "
+          f"{time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def _cmd_target(args) -> int:
+    import tempfile
+    from pathlib import Path
+
+    from .errors import BuildError
+    from .export import generate_library, write_library
+    from .pil import pil_verify, sizes
+    from .pipeline import design_of
+    from .plantfile import load_plant_file
+    from .scenario import scenario_from_table
+    from .target import BOARD, find_toolchain, install_hint
+
+    if args.board != BOARD:
+        raise BuildError(f"--board {args.board!r} is not supported; valid: {BOARD}")
+    if find_toolchain() is None:
+        raise BuildError(install_hint())
+    pf = load_plant_file(args.plant)
+    d = design_of(pf, **_design_overrides(args))
+    scenario = scenario_from_table(pf.simulation, pf.plant)
+    with tempfile.TemporaryDirectory(prefix="ude_target_") as tmp:
+        out = Path(args.output) if args.output else Path(tmp)
+        lib = out / "float"
+        write_library(generate_library(d, "float"), lib, force=False)
+        pil = pil_verify(d, scenario, float_lib_dir=lib, work_dir=out / "pil", samples=args.samples)
+        mine, base = sizes(d, float_lib_dir=lib, work_dir=out / "size", opt=args.opt)
+    result = {
+        "passed": pil.passed, "board": BOARD, "samples": pil.samples,
+        "max_abs_u_diff": pil.max_abs_u_diff, "max_abs_dhat_diff": pil.max_abs_dhat_diff,
+        "bound": pil.bound * pil.max_abs_u, "bound_dhat": pil.bound * pil.max_abs_dhat,
+        "text_bytes": mine.text_bytes, "data_bytes": mine.data_bytes, "bss_bytes": mine.bss_bytes,
+        "stack_bytes": mine.stack_bytes,
+        "baseline_text_bytes": base.text_bytes if base else None,
+        "text_ratio": (mine.text_bytes / base.text_bytes) if base else None,
+        "opt": args.opt,
+    }
+    if args.json:
+        _print_json(result)
+    else:
+        print(f"{d.name} on {BOARD} (Cortex-M4F, float, {args.opt}):")
+        print(f"  PIL replay: {pil.samples} samples, max|du| {pil.max_abs_u_diff:.3g} "
+              f"(bound {result['bound']:.3g}), max|d_hat diff| {pil.max_abs_dhat_diff:.3g} "
+              f"(bound {result['bound_dhat']:.3g}): {'pass' if pil.passed else 'FAIL'}")
+        print(f"  size of init + step: .text {mine.text_bytes} B, .data {mine.data_bytes} B, "
+              f".bss {mine.bss_bytes} B, worst-case stack of step {mine.stack_bytes} B")
+        if base:
+            print(f"  hand-written baseline .text {base.text_bytes} B (ratio "
+                  f"{mine.text_bytes / base.text_bytes:.3f}, goal <= 1.15)")
+        if args.output:
+            print(f"  files in {out}/")
+    return 0 if pil.passed else 1
+
+
 # ---------------------------------------------------------------------- main
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
@@ -211,6 +304,29 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     _add_design_options(p)
     p.set_defaults(func=_cmd_verify)
+
+    p = sub.add_parser("run", help="the whole pipeline on one plant, with report")
+    p.add_argument("plant", metavar="PLANT", help="built-in name (wing-rock, srv02) or plant file")
+    p.add_argument("-o", "--output", metavar="DIR", help="output folder (default out/<name>/)")
+    p.add_argument("--duration", metavar="SECONDS", help="simulation length (default [simulation])")
+    p.add_argument("--no-target", action="store_true", help="skip the emulated-board verification")
+    _add_design_options(p)
+    p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("report", help="the paper's simulations (sections 7 and 8.2)")
+    p.add_argument("-o", "--output", metavar="DIR", default="out/report", help="output folder")
+    p.add_argument("--duration", metavar="SECONDS", help="shorten every case (default: as in the files)")
+    p.set_defaults(func=_cmd_report)
+
+    p = sub.add_parser("target", help="Cortex-M4F build, size report and PIL on QEMU mps2-an386")
+    p.add_argument("plant", metavar="PLANT", help="built-in name (wing-rock, srv02) or plant file")
+    p.add_argument("--board", default="mps2-an386", help="emulated board (mps2-an386)")
+    p.add_argument("-o", "--output", metavar="DIR", help="keep the library, images and build files here")
+    p.add_argument("--opt", default="-Os", choices=["-Os", "-O1", "-O2", "-O3"], help="optimisation")
+    p.add_argument("--samples", type=int, metavar="N", help="PIL samples (default: the simulation, >= 1000)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    _add_design_options(p)
+    p.set_defaults(func=_cmd_target)
     return parser
 
 

@@ -1,0 +1,231 @@
+"""``ude-design design PLANT``: JSON and text output, overrides, errors.
+
+Expected numbers are the hand derivations of test_gains/test_design (paper
+sections 7 and 8.2); eigenvalues are checked against closed-form polynomials.
+"""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from ude_design.cli import main
+
+C2, C3 = -26.7, 0.765
+OUTER_WR = [1.0, 4.0, 6.25]
+METHODS = {"euler", "tustin", "zoh", "rk4"}
+
+
+def run(capsys, *argv):
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def run_json(capsys, *argv):
+    code, out, err = run(capsys, "design", *argv, "--json")
+    assert code == 0, err
+    return json.loads(out)
+
+
+def assert_spectrum(pairs, coeffs, tol=1e-7):
+    eigs = np.array([complex(re, im) for re, im in pairs])
+    coeffs = np.asarray(coeffs, float) / coeffs[0]
+    assert len(eigs) == len(coeffs) - 1
+    R = max(1.0, float(np.max(np.abs(np.roots(coeffs)))))
+    got = np.real(np.poly(eigs / R))
+    assert np.max(np.abs(got - coeffs / R ** np.arange(len(coeffs)))) < tol
+
+
+@pytest.fixture(scope="module")
+def wr_json():
+    import io
+    from contextlib import redirect_stdout
+    buf = io.StringIO()
+    with redirect_stdout(buf):
+        assert main(["design", "wing-rock", "--json"]) == 0
+    return json.loads(buf.getvalue())
+
+
+def test_json_keys(wr_json):
+    out = wr_json
+    for key in ("gains", "eigenvalues", "stable", "placement", "max_stable_sample_time",
+                "recommended_sample_time", "margins", "warnings"):
+        assert key in out
+    assert {"m", "L", "tau", "b0", "a_bar"} <= set(out["gains"])
+    sets = {"paper_eq36", "implemented", "implemented_true_plant", "discrete"}
+    assert set(out["eigenvalues"]) == sets
+    for pairs in out["eigenvalues"].values():
+        assert pairs and all(isinstance(p, list) and len(p) == 2 for p in pairs)
+        assert all(isinstance(v, float) for p in pairs for v in p)
+    assert set(out["stable"]) == sets and all(isinstance(v, bool) for v in out["stable"].values())
+    assert set(out["max_stable_sample_time"]) == METHODS
+    assert {"gain_db", "phase_deg", "delay_s", "peak_sensitivity", "noise_gain"} <= set(out["margins"])
+    assert set(out["placement"]) == {"controller", "observer"}
+    assert set(out["placement"]["observer"]) == {"requested", "achieved"}
+    assert isinstance(out["warnings"], list)
+
+
+def test_json_values_wing_rock(wr_json):
+    out = wr_json
+    g = out["gains"]
+    assert g["m"] == [[6.25, 4.0]]
+    assert g["L"] == [[pytest.approx(200.765), pytest.approx(10126.885225)]]
+    assert g["tau"] == [0.01] and g["b0"] == [[0.75]] and g["a_bar"] == [[C2, C3]]
+    ev = out["eigenvalues"]
+    assert_spectrum(ev["paper_eq36"], np.polymul(np.polymul(OUTER_WR, [1, 200, 1e4]), [1, 100]))
+    assert_spectrum(ev["implemented"], np.polymul(OUTER_WR, [1, 200, 1e4, 10126.885225 / 0.01]))
+    assert all(abs(complex(*z)) < 1 for z in ev["discrete"])
+    assert out["stable"] == {k: True for k in out["stable"]}
+    assert out["recommended_sample_time"] == 0.001
+    assert all(1e-4 < v < 0.1 for v in out["max_stable_sample_time"].values())
+    req = out["placement"]["observer"]["requested"]
+    assert req == [[[-100.0, 0.0], [-100.0, 0.0]]]
+    assert out["warnings"] == []
+    m = out["margins"]
+    assert m["gain_db"] > 0 and 0 < m["phase_deg"] < 90 and m["delay_s"] > 0
+    assert m["peak_sensitivity"] >= 1 and m["noise_gain"] > 0
+    assert out["sample_time"] == 0.001 and out["discretization"] == "euler"
+
+
+def test_observer_poles_override(capsys):
+    out = run_json(capsys, "wing-rock", "--observer-poles=-50,-50")
+    # double pole at -50: b1 = 100 + c3, b2 = 2500 + c2 + c3 b1
+    b1 = 100 + C3
+    b2 = 2500 + C2 + C3 * b1
+    assert out["gains"]["L"] == [[pytest.approx(b1), pytest.approx(b2)]]
+    assert out["gains"]["tau"] == [0.01]
+    # s^3 + 100 s^2 + 2500 s + b2/tau: 100*2500 < b2/tau, unstable (Routh)
+    assert_spectrum(out["eigenvalues"]["implemented"], np.polymul(OUTER_WR, [1, 100, 2500, b2 / 0.01]))
+    assert out["stable"]["implemented"] is False and out["stable"]["paper_eq36"] is True
+    assert any("section 5" in w for w in out["warnings"])
+    assert "the implemented loop is unstable" in out["warnings"]
+    assert out["recommended_sample_time"] is None
+
+
+def test_other_overrides(capsys):
+    out = run_json(capsys, "wing-rock", "--outer-poles=-2+1.5j,-2-1.5j", "--tau=0.005",
+                   "--sample-time=0.0005", "--discretization=tustin")
+    # (s + 2)^2 + 1.5^2 = s^2 + 4 s + 6.25
+    assert out["gains"]["m"] == [[6.25, 4.0]]
+    assert out["gains"]["tau"] == [0.005]
+    assert out["sample_time"] == 0.0005 and out["discretization"] == "tustin"
+    assert sorted(map(tuple, out["placement"]["controller"]["requested"][0])) == [(-2.0, -1.5), (-2.0, 1.5)]
+    # eq. 37 with the new tau: the filter pole at -200
+    assert_spectrum(out["eigenvalues"]["paper_eq36"],
+                    np.polymul(np.polymul(OUTER_WR, [1, 200, 1e4]), [1, 200]))
+
+
+def test_srv02_json(capsys):
+    out = run_json(capsys, "srv02")
+    b0 = 0.9 * 0.69 * 0.00767 * 70.0 / (0.0021 * 2.6)
+    assert out["gains"]["m"] == [[400.0, 40.0]] and out["gains"]["L"] == [[200.0, 10000.0]]
+    assert out["gains"]["b0"] == [[pytest.approx(b0)]] and out["gains"]["a_bar"] == [[0.0, 0.0]]
+    assert_spectrum(out["eigenvalues"]["implemented"], np.polymul([1, 40, 400], [1, 200, 1e4, 1e6]))
+    assert out["warnings"] == []       # observer exactly at the filter's bandwidth
+
+
+def test_text_output(capsys):
+    code, out, err = run(capsys, "design", "wing-rock")
+    assert code == 0
+    assert out.startswith("design of wing_rock: observer_iol_udem")
+    for text in ("eq. 36 (paper)", "implemented (UDE form)", "implemented, true plant",
+                 "largest stable sample time", "recommended sample time: 0.001 s",
+                 "margins at the plant input", "extended-state observer", "L = [[200.765, 10126.885225]]"):
+        assert text in out
+    assert "UNSTABLE" not in out
+
+
+def test_structure_override_text(capsys):
+    code, out, err = run(capsys, "design", "wing-rock", "--structure=iol")
+    assert code == 0
+    assert "design of wing_rock: iol" in out and "observer gains" not in out
+
+
+# ---------------------------------------------------------------------- errors
+def test_bad_pole_list_exits_2_without_traceback():
+    proc = subprocess.run([sys.executable, "-m", "ude_design.cli", "design", "wing-rock",
+                           "--observer-poles=-50,abc"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stdout == ""
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ")
+    assert "--observer-poles" in lines[0] and "'abc'" in lines[0]
+    assert "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["--observer-poles=-50,abc"], "'abc' is not a number"),
+    (["--observer-poles=-50"], "needs 2 poles"),
+    (["--observer-poles=-50+5j,-50"], "conjugate"),
+    (["--outer-poles=-1,-2,-3"], "needs 2 poles"),
+    (["--discretization=bilinear"], "discretization 'bilinear'"),
+    (["--structure=pid"], "structure 'pid'"),
+    (["--tau=-0.01"], "--tau must be a positive number"),
+    (["--tau=abc"], "--tau: 'abc' is not a number"),
+    (["--sample-time=0"], "--sample-time must be a positive number"),
+    (["--sample-time=inf"], "--sample-time must be a positive number"),
+])
+def test_errors_exit_2_with_one_line(capsys, argv, match):
+    code, out, err = run(capsys, "design", "wing-rock", *argv)
+    assert code == 2 and out == ""
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and match in lines[0]
+
+
+def test_unknown_design_key_in_plant_file(tmp_path, capsys):
+    path = tmp_path / "dbl.toml"
+    path.write_text(textwrap.dedent("""
+        name = "dbl"
+        [plant]
+        states = ["x1", "x2"]
+        inputs = ["u"]
+        outputs = ["x1"]
+        [plant.dynamics]
+        x1 = "x2"
+        x2 = "-x1 + 2*u"
+        [design]
+        structure = "observer_iol_udem"
+        observer_poles = [-10, -10]
+    """))
+    code, out, err = run(capsys, "design", str(path))
+    assert code == 2 and out == ""
+    assert err.startswith("error: ") and "observer_poles" in err and len(err.strip().splitlines()) == 1
+
+
+def test_plant_file_design_table(tmp_path, capsys):
+    # x2' = -x1 + 2 u: a_bar = (-1, 0), b0 = 2; outer (s + 4)^2 -> m = (16, 8);
+    # observer (s + 40)^2 -> L = (80, 1600 - 1)
+    path = tmp_path / "dbl.toml"
+    path.write_text(textwrap.dedent("""
+        name = "dbl"
+        [plant]
+        states = ["x1", "x2"]
+        inputs = ["u"]
+        outputs = ["x1"]
+        [plant.dynamics]
+        x1 = "x2"
+        x2 = "-x1 + 2*u"
+        [design]
+        outer = { poles = [-4.0, -4.0] }
+        observer = { poles = [-40.0, -40.0] }
+        ude = { tau = 0.025 }
+        sample_time = 0.002
+    """))
+    out = run_json(capsys, str(path))
+    assert out["gains"]["m"] == [[16.0, 8.0]] and out["gains"]["L"] == [[80.0, 1599.0]]
+    assert out["gains"]["b0"] == [[2.0]] and out["gains"]["a_bar"] == [[-1.0, 0.0]]
+    assert out["sample_time"] == 0.002
+    assert_spectrum(out["eigenvalues"]["implemented"],
+                    np.polymul([1, 8, 16], [1, 80, 1600, 1599 / 0.025]))
+    assert out["warnings"] == []       # 40 rad/s = 1/tau
+
+
+def test_missing_plant_exits_2(capsys):
+    code, out, err = run(capsys, "design", "no-such-plant")
+    assert code == 2 and err.startswith("error: ") and "no-such-plant" in err

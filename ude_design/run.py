@@ -1,0 +1,188 @@
+"""The main job: ``ude-design run PLANT [-o DIR]``.
+
+Analyse -> design -> stability -> generate C (double and float) -> compile ->
+verify on the host -> verify on the emulated Cortex-M4F (when its toolchain is
+installed) -> simulate the plant file's ``[simulation]`` -> report. ``DIR``
+(default ``out/<name>/``) receives::
+
+    c/double/, c/float/     the C libraries (header, source, manifest, Makefile fragment, example)
+    design.json             the design and stability analysis (as ``design --json``)
+    metrics.json            tracking metrics of the simulation
+    verification.json       host and target verification results
+    report.md, *.png        the report with figures and tables
+"""
+
+from __future__ import annotations
+
+import json
+import time
+import warnings
+from dataclasses import replace
+from pathlib import Path
+
+from .clib import load_controller
+from .export import generate_library, write_library
+from .figures import case_figure
+from .metrics import case_metrics
+from .pipeline import design_of
+from .plantfile import load_plant_file
+from .report import eigen_table, metrics_table
+from .scenario import scenario_from_table, with_duration
+from .simulate import simulate
+from .stability import analyze_stability
+from .summary import design_dict, fmt_eigs
+from .target import find_toolchain, install_hint
+from .verify import VerifySettings, verify_library
+
+__all__ = ["run_main"]
+
+
+def run_main(plant: str, out_dir=None, *, progress=print, duration: float | None = None,
+             verify_samples: int | None = None, target: bool = True, **overrides) -> dict:
+    """Run the whole pipeline; returns the summary dict (also written as files)."""
+    t_start = time.perf_counter()
+    pf = load_plant_file(plant)
+    name = pf.plant.name
+    out = Path(out_dir) if out_dir else Path("out") / name
+    out.mkdir(parents=True, exist_ok=True)
+    timings = {}
+
+    def stage(label):
+        progress(f"[{time.perf_counter() - t_start:5.1f} s] {label}")
+
+    stage(f"analyse {name}")
+    t0 = time.perf_counter()
+    d = design_of(pf, **overrides)
+    an = d.analysis
+    stage("design and stability analysis")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        st = analyze_stability(d)
+    timings["analyse_design_stability"] = time.perf_counter() - t0
+    (out / "design.json").write_text(json.dumps(design_dict(d, st), indent=2, allow_nan=False) + "\n")
+
+    stage("generate C (double, float)")
+    t0 = time.perf_counter()
+    libs = {}
+    for prec in ("double", "float"):
+        lib_dir = out / "c" / prec
+        write_library(generate_library(d, prec), lib_dir)
+        libs[prec] = lib_dir
+    timings["generate"] = time.perf_counter() - t0
+
+    stage("compile and verify on the host")
+    t0 = time.perf_counter()
+    settings = VerifySettings.from_table(pf.verify, pf.plant)
+    if verify_samples:
+        settings = replace(settings, samples=verify_samples)
+    host = {}
+    for prec, lib_dir in libs.items():
+        host[prec] = verify_library(d, load_controller(lib_dir), settings, stable=st.stable["discrete"])
+    timings["verify_host"] = time.perf_counter() - t0
+
+    scenario = scenario_from_table(pf.simulation, pf.plant)
+    if duration is not None:
+        scenario = with_duration(scenario, duration)
+    target_result = None
+    tc = find_toolchain()
+    if target and tc is not None:
+        stage("verify on the emulated Cortex-M4F (QEMU mps2-an386)")
+        t0 = time.perf_counter()
+        from .pil import pil_verify
+        target_result = pil_verify(d, scenario, float_lib_dir=libs["float"])
+        timings["verify_target"] = time.perf_counter() - t0
+        target_note = (f"PIL on mps2-an386: {target_result.samples} samples, max|du| "
+                       f"{target_result.max_abs_u_diff:.3g} (bound {target_result.bound:g} max|u| = "
+                       f"{target_result.bound * target_result.max_abs_u:.3g}): "
+                       f"{'pass' if target_result.passed else 'FAIL'}")
+    elif not target:
+        target_note = "emulated-board verification not requested (--no-target)"
+    else:
+        target_note = "emulated-board verification skipped: " + install_hint()
+    stage("simulate with the generated C in the loop")
+    t0 = time.perf_counter()
+    res = simulate(d, scenario, precision="double", lib_dir=libs["double"])
+    met = case_metrics(res, "main", name)
+    fig = out / f"{name}_main.png"
+    case_figure(d, res, fig, f"{name}: {scenario.title} ({d.structure})")
+    timings["simulate"] = time.perf_counter() - t0
+    (out / "metrics.json").write_text(json.dumps([met], indent=2, allow_nan=False) + "\n")
+
+    verification = {
+        "host": {p: r.to_dict() for p, r in host.items()},
+        "target": None if target_result is None else {
+            "passed": target_result.passed, "samples": target_result.samples,
+            "max_abs_u_diff": target_result.max_abs_u_diff,
+            "max_abs_dhat_diff": target_result.max_abs_dhat_diff,
+            "bound": target_result.bound * target_result.max_abs_u},
+        "target_note": target_note,
+    }
+    (out / "verification.json").write_text(json.dumps(verification, indent=2, allow_nan=False) + "\n")
+    passed = all(r.passed for r in host.values()) and (target_result is None or target_result.passed)
+
+    stage("write the report")
+
+    class _O:  # the report tables take case outcomes
+        pass
+    o = _O()
+    o.metrics, o.design_key = met, "{}"
+    o.scenario = scenario
+    g = d.gains_dict()
+    lines = [f"# {name}: {d.structure}", "", pf.description, "",
+             f"- relative degree {list(an.relative_degree)}; a_bar = {g['a_bar']}, b0 = {g['b0']}",
+             f"- outer gains m = {g['m']}; observer gains L = {g['L']}; tau = {g['tau']}",
+             f"- sample time {d.sample_time:g} s, {d.discretization}; recommended "
+             f"{st.recommended_sample_time} s; largest stable: "
+             + ", ".join(f"{k} {v:.4g} s" for k, v in st.max_stable_sample_time.items()),
+             f"- margins at the plant input: " + ", ".join(f"{k} {v:.4g}" if v is not None else f"{k} inf"
+                                                         for k, v in st.margins.items()),
+             "", "## Eigenvalues", "", *eigen_table({"{}": (d, st)}, [o]), "",
+             *[f"- {n}" for n in st.notes], "",
+             "## Verification", "",
+             "| check | precision | measured | bound | verdict |", "|---|---|---|---|---|"]
+    for prec, r in host.items():
+        lines.append(f"| step equivalence ({r.step.samples} samples) | {prec} | {r.step.max_rel_err:.3g} "
+                     f"| {r.step.bound:g} | {'pass' if r.step.passed else 'FAIL'} |")
+        c = r.closed_loop
+        if c.ran:
+            lines.append(f"| closed loop {c.duration:g} s, max abs du | {prec} | {c.max_abs_u_diff:.3g} | "
+                         f"{c.bound * c.max_abs_u:.3g} | {'pass' if c.passed else 'FAIL'} |")
+    if target_result is not None:
+        lines.append(f"| PIL replay on mps2-an386 ({target_result.samples} samples), max abs du | float | "
+                     f"{target_result.max_abs_u_diff:.3g} | {target_result.bound * target_result.max_abs_u:.3g} "
+                     f"| {'pass' if target_result.passed else 'FAIL'} |")
+    lines += ["", target_note, "", "## Simulation", "", scenario.title + f" ({scenario.references[0].text})",
+              "", *metrics_table([o]), "", f"![main]({fig.name})", "",
+              "## Files", "", "- `c/double/`, `c/float/`: the C libraries (see their headers)",
+              "- `design.json`, `metrics.json`, `verification.json`", ""]
+    (out / "report.md").write_text("\n".join(lines) + "\n")
+
+    total = time.perf_counter() - t_start
+    summary = {
+        "name": name, "structure": d.structure, "relative_degree": list(an.relative_degree),
+        "gains": g,
+        "eigenvalues": {"paper_eq36": fmt_eigs(st.paper_eq36), "implemented": fmt_eigs(st.implemented),
+                        "implemented_true_plant": fmt_eigs(st.implemented_true_plant),
+                        "discrete": fmt_eigs(st.discrete)},
+        "stable": st.stable, "verification_passed": passed, "target": target_note,
+        "metrics": {k: met[k] for k in ("max_abs_error_after_transient", "rms_error", "peak_abs_u",
+                                        "rms_d_error", "verdict")},
+        "out_dir": str(out), "seconds": total, "timings": timings,
+    }
+    progress("")
+    progress(f"{name}: {d.structure}, relative degree {list(an.relative_degree)}")
+    progress(f"  gains: m = {g['m']}, L = {g['L']}, tau = {g['tau']}, b0 = {g['b0']}")
+    progress(f"  eigenvalues eq. 37 (paper):     {summary['eigenvalues']['paper_eq36']}")
+    progress(f"  eigenvalues implemented:        {summary['eigenvalues']['implemented']}")
+    progress(f"  implemented with the true plant: {summary['eigenvalues']['implemented_true_plant']}")
+    progress(f"  discrete (z, T = {d.sample_time:g} s): {summary['eigenvalues']['discrete']}")
+    progress("  verification: host " + ", ".join(
+        f"{p} {'pass' if r.passed else 'FAIL'} (step {r.step.max_rel_err:.2g})" for p, r in host.items()))
+    progress(f"  {target_note}")
+    m_ = summary["metrics"]
+    progress(f"  simulation ({scenario.duration:g} s): max|e| after transient "
+             f"{m_['max_abs_error_after_transient']}, RMS e {m_['rms_error']:.4g}, peak |u| "
+             f"{m_['peak_abs_u']:.4g}, RMS(d - d_hat) {m_['rms_d_error']}, {m_['verdict']}")
+    progress(f"  files: {out}/ (report.md, design.json, metrics.json, verification.json, c/)")
+    progress(f"  done in {total:.1f} s")
+    return summary

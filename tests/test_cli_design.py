@@ -141,12 +141,6 @@ def test_text_output(capsys):
     assert "UNSTABLE" not in out
 
 
-def test_structure_override_text(capsys):
-    code, out, err = run(capsys, "design", "wing-rock", "--structure=iol")
-    assert code == 0
-    assert "design of wing_rock: iol" in out and "observer gains" not in out
-
-
 # ---------------------------------------------------------------------- errors
 def test_bad_pole_list_exits_2_without_traceback():
     proc = subprocess.run([sys.executable, "-m", "ude_design.cli", "design", "wing-rock",

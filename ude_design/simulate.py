@@ -34,7 +34,7 @@ from .plant import TIME
 from .program import Program
 from .scenario import Scenario
 
-__all__ = ["SimResult", "simulate", "actual_d", "harness_source"]
+__all__ = ["SimResult", "Simulator", "simulate", "actual_d", "harness_source"]
 
 BLOWUP = 1e6
 
@@ -261,72 +261,95 @@ def actual_d(design, x: np.ndarray, u: np.ndarray, t: np.ndarray, which: str) ->
     return np.array([np.broadcast_to(np.asarray(v, float), t.shape) for v in out]).T
 
 
+class Simulator:
+    """A built harness for one design and plant parameter set; :meth:`run` simulates.
+
+    Building (generating the library text, compiling; cached by content hash)
+    happens once in the constructor, so repeated runs cost only the C loop.
+    """
+
+    def __init__(self, design, which: str = "true", *, precision: str = "double", lib_dir=None,
+                 cache_dir=None):
+        self.design = design
+        self.which = which
+        plant = design.plant
+        name = plant.name
+        cache = Path(cache_dir) if cache_dir else Path(tempfile.gettempdir()) / "ude_design_build"
+        cache.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(prefix="ude_sim_") as tmp:
+            if lib_dir is None:
+                ld = Path(tmp) / "lib"
+                write_library(generate_library(design, precision), ld)
+            else:
+                ld = Path(lib_dir)
+            so = _build(ld, harness_source(design, name, which), name, cache)
+        self._lib = ctypes.CDLL(str(so))
+        fn = self._lib.ude_sim
+        dp = ctypes.POINTER(ctypes.c_double)
+        fn.argtypes = [dp, ctypes.c_long, ctypes.c_int, ctypes.c_double, dp, dp, dp, ctypes.c_double,
+                       dp, dp, dp, dp, dp, dp, ctypes.POINTER(ctypes.c_int)]
+        fn.restype = ctypes.c_long
+        self._fn = fn
+        self._dp = dp
+
+    def run(self, scenario: Scenario, *, with_d: bool = True) -> SimResult:
+        design = self.design
+        if scenario.plant != self.which:
+            raise SimulationError(f"this simulator was built for the {self.which} plant, the scenario "
+                                  f"asks for {scenario.plant!r}")
+        plant = design.plant
+        T = design.sample_time
+        N = int(round(scenario.duration / T))
+        if N < 1:
+            raise SimulationError(f"duration {scenario.duration} s is shorter than one sample ({T} s)")
+        c = design.controller
+        n, m = plant.n, plant.m
+        nm, nr, ns = len(c.meas), len(c.ref), c.nstate
+        t = np.arange(N) * T
+        lams = design.analysis.relative_degree
+        ref = np.zeros((N, nr))
+        off = 0
+        for i, lam in enumerate(lams):
+            ref[:, off:off + lam + 1] = scenario.references[i].values(t, lam).T
+            off += lam + 1
+        rng = np.random.default_rng(scenario.seed)
+        noise = np.zeros((N, nm))
+        qstep = np.zeros(nm)
+        for j, oi in enumerate(meas_output_map(design)):
+            if oi >= 0:
+                if scenario.noise[oi] > 0:
+                    noise[:, j] = rng.normal(0.0, scenario.noise[oi], N)
+                if scenario.quantization[oi] > 0:
+                    qstep[j] = 2 * np.pi / scenario.quantization[oi]
+        X = np.full((N + 1, n), np.nan)
+        Y = np.full((N, m), np.nan)
+        U = np.full((N, m), np.nan)
+        D = np.full((N, m), np.nan)
+        S = np.full((N, max(ns, 1)), np.nan)
+        M = np.full((N, nm), np.nan)
+        RC = np.zeros(N, np.int32)
+        x0 = np.ascontiguousarray(scenario.initial_state, dtype=float)
+        dp = self._dp
+
+        def p(a):
+            return a.ctypes.data_as(dp)
+        done = self._fn(p(x0), N, scenario.substeps, T, p(ref), p(noise), p(qstep), BLOWUP,
+                        p(X), p(Y), p(U), p(D), p(S), p(M),
+                        RC.ctypes.data_as(ctypes.POINTER(ctypes.c_int)))
+        if done < 0:
+            raise SimulationError("the controller refused the first measurement (not finite)")
+        done = int(done)
+        d = np.full((N, m), np.nan)
+        if done and with_d:
+            with np.errstate(all="ignore"):
+                d[:done] = actual_d(design, X[:done], U[:done], t[:done], scenario.plant)
+        return SimResult(scenario=scenario, structure=design.structure, t=t, x=X, y=Y, u=U, d_hat=D,
+                         s=S[:, :ns], meas=M, ref=ref, rc=RC, d=d, completed=done,
+                         lams=tuple(lams), orders=tuple(design.order))
+
+
 def simulate(design, scenario: Scenario, *, precision: str = "double", lib_dir=None,
              cache_dir=None) -> SimResult:
     """Run ``scenario`` with ``design``'s generated C controller (see the module docstring)."""
-    plant = design.plant
-    name = plant.name
-    T = design.sample_time
-    N = int(round(scenario.duration / T))
-    if N < 1:
-        raise SimulationError(f"duration {scenario.duration} s is shorter than one sample ({T} s)")
-    cache = Path(cache_dir) if cache_dir else Path(tempfile.gettempdir()) / "ude_design_build"
-    cache.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix="ude_sim_") as tmp:
-        if lib_dir is None:
-            ld = Path(tmp) / "lib"
-            write_library(generate_library(design, precision), ld)
-        else:
-            ld = Path(lib_dir)
-        so = _build(ld, harness_source(design, name, scenario.plant), name, cache)
-    lib = ctypes.CDLL(str(so))
-    fn = lib.ude_sim
-    dp = ctypes.POINTER(ctypes.c_double)
-    fn.argtypes = [dp, ctypes.c_long, ctypes.c_int, ctypes.c_double, dp, dp, dp, ctypes.c_double,
-                   dp, dp, dp, dp, dp, dp, ctypes.POINTER(ctypes.c_int)]
-    fn.restype = ctypes.c_long
-    c = design.controller
-    n, m = plant.n, plant.m
-    nm, nr, ns = len(c.meas), len(c.ref), c.nstate
-    t = np.arange(N) * T
-    lams = design.analysis.relative_degree
-    ref = np.zeros((N, nr))
-    off = 0
-    for i, lam in enumerate(lams):
-        ref[:, off:off + lam + 1] = scenario.references[i].values(t, lam).T
-        off += lam + 1
-    rng = np.random.default_rng(scenario.seed)
-    noise = np.zeros((N, nm))
-    qstep = np.zeros(nm)
-    for j, oi in enumerate(meas_output_map(design)):
-        if oi >= 0:
-            if scenario.noise[oi] > 0:
-                noise[:, j] = rng.normal(0.0, scenario.noise[oi], N)
-            if scenario.quantization[oi] > 0:
-                qstep[j] = 2 * np.pi / scenario.quantization[oi]
-    X = np.full((N + 1, n), np.nan)
-    Y = np.full((N, m), np.nan)
-    U = np.full((N, m), np.nan)
-    D = np.full((N, m), np.nan)
-    S = np.full((N, max(ns, 1)), np.nan)
-    M = np.full((N, nm), np.nan)
-    RC = np.zeros(N, np.int32)
-    x0 = np.array(scenario.initial_state, float)
-
-    def p(a):
-        return np.ascontiguousarray(a).ctypes.data_as(dp)
-    arrays = [np.ascontiguousarray(a) for a in (x0, ref, noise, qstep, X, Y, U, D, S, M)]
-    x0, ref, noise, qstep, X, Y, U, D, S, M = arrays
-    done = fn(p(x0), N, scenario.substeps, T, p(ref), p(noise), p(qstep), BLOWUP,
-              p(X), p(Y), p(U), p(D), p(S), p(M), RC.ctypes.data_as(ctypes.POINTER(ctypes.c_int)))
-    if done < 0:
-        raise SimulationError("the controller refused the first measurement (not finite)")
-    done = int(done)
-    d = np.full((N, m), np.nan)
-    if done:
-        with np.errstate(all="ignore"):
-            d[:done] = actual_d(design, X[:done], U[:done], t[:done], scenario.plant)
-    res = SimResult(scenario=scenario, structure=design.structure, t=t, x=X, y=Y, u=U, d_hat=D,
-                    s=S[:, :ns], meas=M, ref=ref, rc=RC, d=d, completed=done,
-                    lams=tuple(lams), orders=tuple(design.order))
-    return res
+    return Simulator(design, scenario.plant, precision=precision, lib_dir=lib_dir,
+                     cache_dir=cache_dir).run(scenario)

@@ -585,6 +585,11 @@ def test_discrete_euler_loop_built_independently(wr, wr_ctrl):
     D_mine = my_discrete_loop(A, B, C, wr_ctrl, 1e-3, "euler")
     assert_same_eigs(st.discrete, np.linalg.eigvals(D_mine), rel=1e-9)
     assert st.stable["discrete"]
+    # the matrix itself: the controller keeps (yhat1, yhat2, d_hat) with d_hat = (yhat2 - xi)/tau;
+    # forward Euler commutes with that change of coordinates
+    S = np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 1 / 0.01, -1 / 0.01]])
+    Tr = scipy.linalg.block_diag(np.eye(2), S)
+    assert st.matrices["discrete"] == pytest.approx(Tr @ D_mine @ np.linalg.inv(Tr), rel=1e-9, abs=1e-9)
     ctrl, plant = st.matrices["controller"], st.matrices["plant_ude_form"]
     for T in (2e-4, 5e-3, 2e-2):
         for method in METHODS:

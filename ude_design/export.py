@@ -581,6 +581,8 @@ def _example_main(design, name: str, precision: str) -> str:
  * read the sensors into meas[], fill ref[], call {name}_step() and write u[] to
  * the actuators. The board-specific parts are the three stubs below.
  */
+#include <stddef.h>
+
 #include "{name}.h"
 
 static {name}_state controller;                  /* all controller memory */

@@ -5,6 +5,8 @@
  * read the sensors into meas[], fill ref[], call srv02_step() and write u[] to
  * the actuators. The board-specific parts are the three stubs below.
  */
+#include <stddef.h>
+
 #include "srv02.h"
 
 static srv02_state controller;                  /* all controller memory */

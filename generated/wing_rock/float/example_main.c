@@ -5,6 +5,8 @@
  * read the sensors into meas[], fill ref[], call wing_rock_step() and write u[] to
  * the actuators. The board-specific parts are the three stubs below.
  */
+#include <stddef.h>
+
 #include "wing_rock.h"
 
 static wing_rock_state controller;                  /* all controller memory */

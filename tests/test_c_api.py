@@ -631,8 +631,11 @@ def run_contract(lib_dir: Path, work: Path, *extra: str, opt: str = "-O2"):
             checks[parts[1]] = checks.get(parts[1], True) and parts[2] == "1"
         elif parts[0] == "VALUE":
             values[parts[1]] = float(parts[2])
-    assert "FAILURES 0" in run.stdout.splitlines(), run.stdout + run.stderr
-    assert run.returncode == 0, run.stdout + run.stderr
+    failed = sorted(k for k, ok in checks.items() if not ok)
+    assert not failed, f"contract violations: {failed}"
+    # the program ran to its end (no crash after the last check printed)
+    assert "FAILURES 0" in run.stdout.splitlines(), run.stdout[-2000:] + run.stderr
+    assert run.returncode == 0, run.stderr
     return checks, values
 
 

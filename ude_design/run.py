@@ -180,9 +180,12 @@ def run_main(plant: str, out_dir=None, *, progress=print, duration: float | None
         f"{p} {'pass' if r.passed else 'FAIL'} (step {r.step.max_rel_err:.2g})" for p, r in host.items()))
     progress(f"  {target_note}")
     m_ = summary["metrics"]
-    progress(f"  simulation ({scenario.duration:g} s): max|e| after transient "
-             f"{m_['max_abs_error_after_transient']}, RMS e {m_['rms_error']:.4g}, peak |u| "
-             f"{m_['peak_abs_u']:.4g}, RMS(d - d_hat) {m_['rms_d_error']}, {m_['verdict']}")
+    def g4(v):
+        return "n/a" if v is None else f"{v:.4g}"
+    progress(f"  simulation ({scenario.duration:g} s, {scenario.references[0].text}): max|e| after "
+             f"transient {g4(m_['max_abs_error_after_transient'])} ({met['window']}), RMS e "
+             f"{g4(m_['rms_error'])}, peak |u| {g4(m_['peak_abs_u'])}, RMS(d - d_hat) "
+             f"{g4(m_['rms_d_error'])}: {m_['verdict']}")
     progress(f"  files: {out}/ (report.md, design.json, metrics.json, verification.json, c/)")
     progress(f"  done in {total:.1f} s")
     return summary

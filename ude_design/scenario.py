@@ -6,7 +6,7 @@
     duration = 10.0                 # s
     substeps = 4                    # RK4 steps of the plant per sample
     plant = "true"                  # "true" (default) or "nominal" parameters
-    initial_state = { phi = 0.2 }   # default: the operating point
+    initial_state = { phi = 0.2 }   # default: the operating point, first state + 0.1
     reference = "0"                 # expression of t (may use deg = pi/180), or a preset:
     #   { preset = "sine",   amplitude = 30.0, frequency = 2.0, unit = "deg" }
     #   { preset = "square", amplitude = 30.0, frequency = 2.0, unit = "deg" }
@@ -162,6 +162,8 @@ def _build(t: Mapping, plant, name: str, title: str, overrides: dict) -> Scenari
         raise SimulationError(f"{where}.plant must be 'true' or 'nominal', got {which!r}")
     x0 = [float(v) for v in plant.operating_point]
     names = [str(s) for s in plant.states]
+    if "initial_state" not in t:
+        x0[0] += 0.1          # default: a small initial disturbance of the first state
     init = t.get("initial_state", {})
     if not isinstance(init, Mapping) or set(init) - set(names):
         raise SimulationError(f"{where}.initial_state must map state names {names} to numbers, got {init!r}")

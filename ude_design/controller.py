@@ -151,6 +151,33 @@ def build_controller(analysis: Analysis, structure: str, *, m_gains, L, tau, ord
             (m_gains[i][k] * errs[k] for k in range(lam)), sp.Integer(0)))
 
     xoff = [sum(lams[:i]) for i in range(m)]
+    def measured_ude(ybars, v, known):
+        """UDE with measured ``ybar`` (eq. 24; order k of eq. 38): states, d_hat, s', s(0), docs.
+
+        ``known(i)``: the model part ``a_bar ybar + (B0 u_applied)_i`` of ``y_i^(lam)``.
+        """
+        s = tuple(sp.Symbol(f"s{j}", real=True) for j in range(sum(order)))
+        d_list, f, init, doc = [], [], [], []
+        pos = 0
+        for i in range(m):
+            k = order[i]
+            z = [assign(f"z{i}", ybars[i][-1] - s[pos])] + list(s[pos + 1:pos + k])
+            coef = [sp.Integer(comb(k, j)) / _rat(tau[i]) ** j for j in range(1, k + 1)]
+            d_list.append(sum((c * zj for c, zj in zip(coef, z)), sp.Integer(0)))
+            pos += k
+        pos = 0
+        for i in range(m):
+            k = order[i]
+            f.append(known(i) + d_list[i] if realisation == "applied_input" else v[i])
+            for j in range(1, k):   # z_2' = z_1, z_(j+1)' = z_j
+                f.append(sp.Symbol(f"z{i}", real=True) if j == 1 else s[pos + j - 1])
+            init.append(ybars[i][-1])
+            init.extend([sp.Integer(0)] * (k - 1))
+            doc.append(f"UDE integrator xi for {names[i]} (eq. 24)")
+            doc.extend(f"UDE filter state z{j + 1} for {names[i]} (eq. 38)" for j in range(1, k))
+            pos += k
+        return s, d_list, f, init, doc
+
     base = Program()
     singular = None
     threshold = 0.0
@@ -183,20 +210,10 @@ def build_controller(analysis: Analysis, structure: str, *, m_gains, L, tau, ord
             s = ()
             d_list = [sp.Integer(0)] * m
         else:
-            s_list = []
-            for i in range(m):
-                k = order[i]
-                s_list.extend([sp.Symbol(f"s{len(s_list) + j}", real=True) for j in range(k)])
-            s = tuple(s_list)
-            d_list = []
-            pos = 0
-            for i in range(m):
-                k = order[i]
-                xi_s = s[pos]
-                z = [assign(f"z{i}", ybars[i][-1] - xi_s)] + list(s[pos + 1:pos + k])
-                coef = [sp.Integer(comb(k, j)) / _rat(tau[i]) ** j for j in range(1, k + 1)]
-                d_list.append(sum((c * zj for c, zj in zip(coef, z)), sp.Integer(0)))
-                pos += k
+            Bua = Bx * sp.Matrix(ua)
+            s, d_list, sdot, s_exprs_init, state_doc = measured_ude(
+                ybars, v, lambda i: a_x[i] + Bua[i])
+            uses_meas_last = True
         adj = Bx.adjugate() if m > 1 else sp.Matrix([[1]])
         det = Bx.det(method="berkowitz") if m > 1 else Bx[0, 0]
         rhs = sp.Matrix([v[i] - a_x[i] - d_list[i] for i in range(m)])
@@ -204,26 +221,6 @@ def build_controller(analysis: Analysis, structure: str, *, m_gains, L, tau, ord
         singular = det
         b_op = sp.Matrix(analysis.b_at_operating_point)
         threshold = 1e-6 * abs(float(b_op.det())) if m > 1 else 1e-6 * abs(float(b_op[0, 0]))
-        if structure == "iol_ude":
-            pos = 0
-            Bua = Bx * sp.Matrix(ua)
-            for i in range(m):
-                k = order[i]
-                if realisation == "applied_input":
-                    xi_dot = a_x[i] + Bua[i] + d_list[i]
-                else:
-                    xi_dot = v[i]
-                sdot.append(xi_dot)
-                z1 = sp.Symbol(f"z{i}", real=True)
-                for j in range(1, k):
-                    sdot.append(z1 if j == 1 else s[pos + j - 1])
-                s_exprs_init.append(ybars[i][-1])
-                s_exprs_init.extend([sp.Integer(0)] * (k - 1))
-                state_doc.append(f"UDE integrator xi for {names[i]} (eq. 24)")
-                state_doc.extend(f"UDE filter state z{j + 1} for {names[i]} (eq. 38)"
-                                 for j in range(1, k))
-                pos += k
-            uses_meas_last = True
         dhat = d_list
     else:
         a_rows = a_bar
@@ -233,33 +230,13 @@ def build_controller(analysis: Analysis, structure: str, *, m_gains, L, tau, ord
                 f"{names[i]}" + ("" if k == 0 else f", derivative {k}") for i in range(m)
                 for k in range(lams[i]))
             ybars = [list(meas[xoff[i]:xoff[i] + lams[i]]) for i in range(m)]
-            s_list = []
-            for i in range(m):
-                s_list.extend([sp.Symbol(f"s{len(s_list) + j}", real=True) for j in range(order[i])])
-            s = tuple(s_list)
-            d_list, pos = [], 0
-            for i in range(m):
-                k = order[i]
-                z = [assign(f"z{i}", ybars[i][-1] - s[pos])] + list(s[pos + 1:pos + k])
-                coef = [sp.Integer(comb(k, j)) / _rat(tau[i]) ** j for j in range(1, k + 1)]
-                d_list.append(sum((c * zj for c, zj in zip(coef, z)), sp.Integer(0)))
-                pos += k
             v = [outer(i, ybars[i]) for i in range(m)]
             w_applied = B0 * sp.Matrix(ua)
-            pos = 0
-            for i in range(m):
-                k = order[i]
-                ay = sum((a_rows[i][k2] * ybars[i][k2] for k2 in range(lams[i])), sp.Integer(0))
-                xi_dot = ay + w_applied[i] + d_list[i] if realisation == "applied_input" else v[i]
-                sdot.append(xi_dot)
-                for j in range(1, k):
-                    sdot.append(sp.Symbol(f"z{i}", real=True) if j == 1 else s[pos + j - 1])
-                s_exprs_init.append(ybars[i][-1])
-                s_exprs_init.extend([sp.Integer(0)] * (k - 1))
-                state_doc.append(f"UDE integrator xi for {names[i]} (eq. 24)")
-                state_doc.extend(f"UDE filter state z{j + 1} for {names[i]} (eq. 38)"
-                                 for j in range(1, k))
-                pos += k
+
+            def known(i):
+                return sum((a_rows[i][k2] * ybars[i][k2] for k2 in range(lams[i])),
+                           sp.Integer(0)) + w_applied[i]
+            s, d_list, sdot, s_exprs_init, state_doc = measured_ude(ybars, v, known)
             uses_meas_last = True
         else:  # observer_iol_udem
             meas = _syms("y", m)

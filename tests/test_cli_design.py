@@ -6,7 +6,6 @@ sections 7 and 8.2); eigenvalues are checked against closed-form polynomials.
 from __future__ import annotations
 
 import json
-import math
 import subprocess
 import sys
 import textwrap

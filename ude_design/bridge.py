@@ -23,7 +23,7 @@ Anything else is a :class:`~ude_design.errors.CodegenError` naming the construct
 
 from __future__ import annotations
 
-from typing import Iterable, Mapping, Sequence
+from typing import Mapping, Sequence
 
 import casadi as ca
 import sympy as sp

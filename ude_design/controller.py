@@ -119,7 +119,6 @@ def build_controller(analysis: Analysis, structure: str, *, m_gains, L, tau, ord
     lams = analysis.relative_degree
     m = plant.m
     names = plant.output_names
-    units = dict(plant.units)
     a_bar = [[_rat(v) for v in row] for row in analysis.ude_form.a_bar]
     B0 = sp.Matrix(m, m, [_rat(v) for row in analysis.ude_form.b0 for v in row])
     nref = sum(lam + 1 for lam in lams)
@@ -131,7 +130,7 @@ def build_controller(analysis: Analysis, structure: str, *, m_gains, L, tau, ord
     for i, lam in enumerate(lams):
         roff.append(off)
         for k in range(lam + 1):
-            ref_doc.append(f"reference for {names[i]}" + ("" if k == 0 else f", derivative {k}"))
+            ref_doc.append(output_doc(plant, i, k, "reference for "))
         off += lam + 1
 
     def r_i(i, k):
@@ -226,9 +225,7 @@ def build_controller(analysis: Analysis, structure: str, *, m_gains, L, tau, ord
         a_rows = a_bar
         if structure == "iol_udem":
             meas = _syms("y", sum(lams))
-            meas_doc = tuple(
-                f"{names[i]}" + ("" if k == 0 else f", derivative {k}") for i in range(m)
-                for k in range(lams[i]))
+            meas_doc = tuple(output_doc(plant, i, k) for i in range(m) for k in range(lams[i]))
             ybars = [list(meas[xoff[i]:xoff[i] + lams[i]]) for i in range(m)]
             v = [outer(i, ybars[i]) for i in range(m)]
             w_applied = B0 * sp.Matrix(ua)
@@ -240,7 +237,7 @@ def build_controller(analysis: Analysis, structure: str, *, m_gains, L, tau, ord
             uses_meas_last = True
         else:  # observer_iol_udem
             meas = _syms("y", m)
-            meas_doc = tuple(names[i] for i in range(m))
+            meas_doc = tuple(output_doc(plant, i) for i in range(m))
             s_list = []
             yhat, qs = [], []
             for i in range(m):
@@ -270,14 +267,13 @@ def build_controller(analysis: Analysis, structure: str, *, m_gains, L, tau, ord
                     sdot.append(sp.Integer(comb(k, j + 1)) / (sp.Integer(comb(k, j)) * t) * qs[i][j - 1])
                 s_exprs_init.append(meas[i])
                 s_exprs_init.extend([sp.Integer(0)] * (lam - 1 + k))
-                unit = units.get(str(plant.outputs[i]) if plant.outputs[i].is_Symbol else "", "")
+                du = output_unit(plant, i, lam)
                 for kk in range(lam):
-                    state_doc.append(f"observer estimate of {names[i]}"
-                                     + ("" if kk == 0 else f", derivative {kk}")
-                                     + (f" ({unit}/s^{kk})" if unit and kk else (f" ({unit})" if unit else "")))
-                state_doc.append(f"UDE estimate part q1 of d for {names[i]} (d_hat = sum of q)")
+                    state_doc.append(output_doc(plant, i, kk, "observer estimate of "))
+                state_doc.append(f"UDE estimate part q1 of d for {names[i]} (d_hat = sum of q)"
+                                 + (f" ({du})" if du else ""))
                 state_doc.extend(f"UDE filter state q{j + 1} for {names[i]} (eq. 38)"
-                                 for j in range(1, k))
+                                 + (f" ({du})" if du else "") for j in range(1, k))
         dhat = d_list
         Binv = B0.inv()
         rhs = sp.Matrix([v[i] - sum((a_rows[i][k] * ybars[i][k] for k in range(lams[i])),
@@ -311,6 +307,24 @@ def build_controller(analysis: Analysis, structure: str, *, m_gains, L, tau, ord
         meas_doc=tuple(meas_doc),
         ref_doc=tuple(ref_doc),
     )
+
+
+def output_unit(plant, i: int, k: int = 0) -> str:
+    """Unit of the ``k``-th derivative of output ``i`` ('' when the plant file gives none)."""
+    o = plant.outputs[i]
+    unit = dict(plant.units).get(str(o), "") if getattr(o, "is_Symbol", False) else ""
+    if not unit or k == 0:
+        return unit
+    return f"{unit}/s" if k == 1 else f"{unit}/s^{k}"
+
+
+def output_doc(plant, i: int, k: int = 0, prefix: str = "") -> str:
+    """``"<prefix>phi, roll angle, derivative 1 (rad/s)"``."""
+    name = plant.output_names[i]
+    desc = dict(plant.descriptions).get(str(name), "")
+    text = prefix + str(name) + (f", {desc}" if desc else "") + ("" if k == 0 else f", derivative {k}")
+    unit = output_unit(plant, i, k)
+    return text + (f" ({unit})" if unit else "")
 
 
 def _describe(plant, x) -> str:

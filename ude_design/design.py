@@ -45,7 +45,7 @@ from .analysis import Analysis, UdeDesignWarning
 from .controller import REALISATIONS, STRUCTURES, ControllerModel, build_controller
 from .discretize import METHODS
 from .errors import DesignError
-from .gains import (S, companion, observer_gains, outer_gains, parse_pole, poly_from_poles,
+from .gains import (companion, observer_gains, outer_gains, parse_pole, poly_from_poles,
                     spec_polynomial)
 from .plantfile import thaw
 

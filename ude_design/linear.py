@@ -59,7 +59,6 @@ def operating_measurement(design) -> list:
     an = design.analysis
     plant = an.plant
     x0 = dict(zip(plant.states, plant.operating_point))
-    c = design.controller
     if design.structure in ("iol", "iol_ude"):
         return [float(v) for v in plant.operating_point]
     if design.structure == "iol_udem":

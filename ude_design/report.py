@@ -83,7 +83,6 @@ def metrics_table(outcomes) -> list[str]:
              "|---|---|---|---|---|---|---|"]
     for o in outcomes:
         m = o.metrics
-        w = m["transient_window_s"]
         err = m["max_abs_error_after_transient"]
         deg = f" ({math.degrees(err):.3g} deg)" if err is not None else ""
         lines.append(

@@ -134,7 +134,7 @@ def run_main(plant: str, out_dir=None, *, progress=print, duration: float | None
              f"- sample time {d.sample_time:g} s, {d.discretization}; recommended "
              f"{st.recommended_sample_time} s; largest stable: "
              + ", ".join(f"{k} {v:.4g} s" for k, v in st.max_stable_sample_time.items()),
-             f"- margins at the plant input: " + ", ".join(f"{k} {v:.4g}" if v is not None else f"{k} inf"
+             "- margins at the plant input: " + ", ".join(f"{k} {v:.4g}" if v is not None else f"{k} inf"
                                                          for k, v in st.margins.items()),
              "", "## Eigenvalues", "", *eigen_table({"{}": (d, st)}, [o]), "",
              *[f"- {n}" for n in st.notes], "",

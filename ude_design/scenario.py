@@ -154,7 +154,7 @@ def _per_output(value, plant, what, default):
 
 
 def _build(t: Mapping, plant, name: str, title: str, overrides: dict) -> Scenario:
-    where = f"[simulation]" + (f" case {name!r}" if name != "main" else "")
+    where = "[simulation]" + (f" case {name!r}" if name != "main" else "")
     dur = float(_num(t.get("duration", 10.0), f"{where}.duration"))
     sub = int(_num(t.get("substeps", 4), f"{where}.substeps", integer=True))
     which = t.get("plant", "true")

@@ -152,7 +152,7 @@ def harness_source(design, name: str, which: str) -> str:
     src += fn(meas, "plant_meas", "mv", nm)
     has_x = design.controller.nstate > 0
     src += [
-        f"long ude_sim(const double *x0, long n, int sub, double T, const double *ref,",
+        "long ude_sim(const double *x0, long n, int sub, double T, const double *ref,",
         "             const double *noise, const double *qstep, double blowup,",
         "             double *X, double *Y, double *U, double *D, double *S, double *M, int *RC)",
         "{",

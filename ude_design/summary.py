@@ -73,7 +73,7 @@ def design_text(d: Design, st: Stability) -> str:
         f"  [{'stable' if st.stable['discrete'] else 'UNSTABLE'}]",
         "largest stable sample time: " + ", ".join(
             f"{k} {v:.4g} s" for k, v in st.max_stable_sample_time.items()),
-        f"recommended sample time: "
+        "recommended sample time: "
         + (f"{st.recommended_sample_time:g} s" if st.recommended_sample_time else "none found"),
     ]
     mg = st.margins

@@ -154,8 +154,22 @@ def _cmd_verify(args) -> int:
             results.append(verify_library(d, ctl, settings, stable=st.stable["discrete"]))
     passed = all(r.passed for r in results)
     if args.json:
-        body = results[0].to_dict() if len(results) == 1 else {
-            "passed": passed, "results": [r.to_dict() for r in results]}
+        if len(results) == 1:
+            body = results[0].to_dict()
+        else:
+            # both precisions: the top level carries, per check, the result nearest its bound
+            dicts = [r.to_dict() for r in results]
+
+            def worst(key, ratio):
+                best = max(dicts, key=lambda r: ratio(r[key]))
+                return {**best[key], "precision": best["precision"]}
+            body = {
+                "passed": passed, "precision": "both",
+                "step": worst("step", lambda s: s["max_rel_err"] / s["bound"]),
+                "closed_loop": worst("closed_loop", lambda c: c["max_abs_u_diff"] / c["bound"]
+                                     if c["bound"] > 0 else 0.0),
+                "results": dicts,
+            }
         _print_json(body)
     else:
         print(f"verification of {d.name} ({d.structure}):")

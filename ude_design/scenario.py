@@ -106,6 +106,8 @@ class Scenario:
 def _num(v, what, positive=True, integer=False):
     if isinstance(v, bool) or not isinstance(v, (int, float)) or (integer and not isinstance(v, int)):
         raise SimulationError(f"{what} must be a {'positive integer' if integer else 'number'}, got {v!r}")
+    if not np.isfinite(v):
+        raise SimulationError(f"{what} must be finite, got {v!r}")
     if positive and not v > 0:
         raise SimulationError(f"{what} must be positive, got {v!r}")
     return v
@@ -184,10 +186,14 @@ def _build(t: Mapping, plant, name: str, title: str, overrides: dict) -> Scenari
                   for v in _per_output(t.get("quantization"), plant, f"{where}.quantization", 0.0))
     if any(v < 0 for v in noise):
         raise SimulationError(f"{where}.noise: sigma must be >= 0")
+    if any(v < 0 for v in quant):
+        raise SimulationError(f"{where}.quantization: counts per revolution must be >= 0 (0: none)")
     transient = float(_num(t.get("transient", 0.25 * dur), f"{where}.transient", positive=False))
     if not 0 <= transient < dur:
         raise SimulationError(f"{where}.transient must be in [0, duration), got {transient}")
     seed = int(_num(t.get("seed", 1), f"{where}.seed", positive=False, integer=True))
+    if seed < 0:
+        raise SimulationError(f"{where}.seed must be a non-negative integer, got {seed}")
     return Scenario(name=name, title=title, duration=dur, substeps=sub, plant=which,
                     initial_state=tuple(x0), references=refs, transient=transient, noise=noise,
                     quantization=quant, seed=seed, overrides=overrides)

@@ -77,7 +77,7 @@ class VerifySettings:
         for k in ("meas_range", "state_range", "dhat_range", "ref_range", "u_range", "duration"):
             if k in t:
                 v = t[k]
-                if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v < math.inf:
                     raise VerificationError(f"[verify].{k} must be a positive number, got {v!r}")
                 kw[k] = float(v)
         x0 = [float(v) for v in plant.operating_point]
@@ -87,6 +87,8 @@ class VerifySettings:
             if not isinstance(init, Mapping) or set(init) - set(names):
                 raise VerificationError(f"[verify].initial_state must map state names {names} to numbers")
             for k, v in init.items():
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                    raise VerificationError(f"[verify].initial_state.{k} must be a number, got {v!r}")
                 x0[names.index(k)] = float(v)
         else:
             x0[0] += 0.1

@@ -47,7 +47,8 @@ def _true_rates(design, res):
 def case_figure(design, res, path: str | Path, title: str) -> Path:
     plant = design.plant
     n = res.completed
-    t = res.t[:n]
+    k = max(1, n // 2500)          # plot at most ~2500 points per line (every k-th sample)
+    t = res.t[:n:k]
     fig, axes = plt.subplots(2, 2, figsize=(10, 7), sharex=True)
     (a, b), (c, d) = axes
     offs, off = [], 0
@@ -58,25 +59,25 @@ def case_figure(design, res, path: str | Path, title: str) -> Path:
     for i, name in enumerate(plant.output_names):
         o = plant.outputs[i]
         unit = _unit(plant, o) if o.is_Symbol else ""
-        a.plot(t, res.y[:n, i], label=f"{name}")
-        a.plot(t, res.ref[:n, offs[i]], "--", label=f"{name} reference")
+        a.plot(t, res.y[:n:k, i], label=f"{name}")
+        a.plot(t, res.ref[:n:k, offs[i]], "--", label=f"{name} reference")
         a.set_ylabel(f"{name} ({unit})" if unit else str(name))
         if rates[i] is not None:
-            b.plot(t, rates[i], label=f"{name}' actual")
+            b.plot(t, rates[i][::k], label=f"{name}' actual")
             est = res.rate_estimate(i)
             if est is not None:
-                b.plot(t, est[:n], "--", label=f"{name}' estimated" if design.structure ==
+                b.plot(t, est[:n:k], "--", label=f"{name}' estimated" if design.structure ==
                        "observer_iol_udem" else f"{name}' measured")
             b.set_ylabel(f"{name}' ({unit}/s)" if unit else f"{name}'")
         lam = res.lams[i]
         dunit = f"{unit}/s^{lam}" if unit else ""
-        d.plot(t, res.d[:n, i], label="d actual")
+        d.plot(t, res.d[:n:k, i], label="d actual")
         if design.structure != "iol":
-            d.plot(t, res.d_hat[:n, i], "--", label="d estimated")
+            d.plot(t, res.d_hat[:n:k, i], "--", label="d estimated")
         d.set_ylabel(f"d ({dunit})" if dunit else "d")
     for j, u in enumerate(plant.inputs):
         unit = _unit(plant, u)
-        c.plot(t, res.u[:n, j], label=str(u))
+        c.plot(t, res.u[:n:k, j], label=str(u))
         c.set_ylabel(f"{u} ({unit})" if unit else str(u))
     for ax, label in zip((a, b, c, d), PANELS):
         ax.set_title(label, fontsize=10)

@@ -19,6 +19,18 @@ C2, C3 = -26.7, 0.765
 OUTER_WR = [1.0, 4.0, 6.25]
 METHODS = {"euler", "tustin", "zoh", "rk4"}
 
+# x2' = -x1 + 2 u: a_bar = (-1, 0), b0 = 2
+DBL = textwrap.dedent("""
+        name = "dbl"
+        [plant]
+        states = ["x1", "x2"]
+        inputs = ["u"]
+        outputs = ["x1"]
+        [plant.dynamics]
+        x1 = "x2"
+        x2 = "-x1 + 2*u"
+""")
+
 
 def run(capsys, *argv):
     code = main(list(argv))
@@ -173,15 +185,7 @@ def test_errors_exit_2_with_one_line(capsys, argv, match):
 
 def test_unknown_design_key_in_plant_file(tmp_path, capsys):
     path = tmp_path / "dbl.toml"
-    path.write_text(textwrap.dedent("""
-        name = "dbl"
-        [plant]
-        states = ["x1", "x2"]
-        inputs = ["u"]
-        outputs = ["x1"]
-        [plant.dynamics]
-        x1 = "x2"
-        x2 = "-x1 + 2*u"
+    path.write_text(DBL + textwrap.dedent("""
         [design]
         structure = "observer_iol_udem"
         observer_poles = [-10, -10]
@@ -195,15 +199,7 @@ def test_plant_file_design_table(tmp_path, capsys):
     # x2' = -x1 + 2 u: a_bar = (-1, 0), b0 = 2; outer (s + 4)^2 -> m = (16, 8);
     # observer (s + 40)^2 -> L = (80, 1600 - 1)
     path = tmp_path / "dbl.toml"
-    path.write_text(textwrap.dedent("""
-        name = "dbl"
-        [plant]
-        states = ["x1", "x2"]
-        inputs = ["u"]
-        outputs = ["x1"]
-        [plant.dynamics]
-        x1 = "x2"
-        x2 = "-x1 + 2*u"
+    path.write_text(DBL + textwrap.dedent("""
         [design]
         outer = { poles = [-4.0, -4.0] }
         observer = { poles = [-40.0, -40.0] }

@@ -365,8 +365,14 @@ def test_figure_has_four_labelled_panels(case, tmp_path, monkeypatch):
     # (a) output and reference, (b) actual and estimated/measured rate, (d) d and d_hat
     rate_lines = 2 if d.structure in ("observer_iol_udem", "iol_udem") else 1
     assert len(a.get_lines()) == 2 and len(b.get_lines()) == rate_lines and len(dd.get_lines()) == 2
-    np.testing.assert_array_equal(a.get_lines()[0].get_ydata(), res.y[:, 0])
-    np.testing.assert_array_equal(dd.get_lines()[1].get_ydata(), res.d_hat[:, 0])
+    # the plotted data are the run's (at the plotted sample times: a figure may thin out samples)
+    for line, data in ((a.get_lines()[0], res.y[:, 0]), (a.get_lines()[1], res.ref[:, 0]),
+                       (c.get_lines()[0], res.u[:, 0]), (dd.get_lines()[1], res.d_hat[:, 0])):
+        x = np.asarray(line.get_xdata(), float)
+        k = np.round(x / T).astype(int)
+        assert len(x) >= 500 and x[0] == 0.0 and x[-1] >= DURATION - 0.01
+        np.testing.assert_allclose(x, res.t[k], rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(np.asarray(line.get_ydata(), float), data[k])
     if d.structure == "observer_iol_udem":
         assert "estimated" in b.get_lines()[1].get_label()
     elif d.structure == "iol_udem":

@@ -33,6 +33,19 @@ def _json_default(value):
     raise TypeError(f"cannot serialise {type(value).__name__}")
 
 
+def _positive_float(text: str, option: str, error=None) -> float:
+    """``text`` as a finite positive number, else ``error`` (a UdeDesignError type) naming ``option``."""
+    from .errors import SimulationError
+    error = error or SimulationError
+    try:
+        v = float(text)
+    except ValueError:
+        raise error(f"{option}: {text!r} is not a number") from None
+    if not v > 0 or v == float("inf"):
+        raise error(f"{option} must be a positive number, got {text}")
+    return v
+
+
 # --------------------------------------------------------------------- verbs
 def _cmd_analyze(args) -> int:
     from .plantfile import load_plant_file
@@ -67,13 +80,7 @@ def _design_overrides(args) -> dict:
     for key in ("tau", "sample_time"):
         text = getattr(args, key, None)
         if text is not None:
-            try:
-                value = float(text)
-            except ValueError:
-                raise DesignError(f"--{key.replace('_', '-')}: {text!r} is not a number") from None
-            if not value > 0 or value == float("inf"):
-                raise DesignError(f"--{key.replace('_', '-')} must be a positive number, got {text}")
-            out[key] = value
+            out[key] = _positive_float(text, f"--{key.replace('_', '-')}", DesignError)
     if getattr(args, "discretization", None):
         out["discretization"] = args.discretization
     if getattr(args, "structure", None):
@@ -188,15 +195,6 @@ def _cmd_verify(args) -> int:
     return 0 if passed else 1
 
 
-def _positive_float(text: str, option: str) -> float:
-    from .errors import SimulationError
-    try:
-        v = float(text)
-    except ValueError:
-        raise SimulationError(f"{option}: {text!r} is not a number") from None
-    if not v > 0 or v == float("inf"):
-        raise SimulationError(f"{option} must be a positive number, got {text}")
-    return v
 
 
 def _cmd_run(args) -> int:

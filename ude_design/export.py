@@ -332,6 +332,10 @@ def _source(design, graph: ControllerGraph, precision: str, f) -> str:
         "",
     ]
 
+    input_check = [
+        f"    int rc = ({name}_finite(meas, {NAME}_NMEAS) ? {NAME}_OK : {NAME}_ERR_MEAS)",
+        f"           | ({name}_finite(ref, {NAME}_NREF) ? {NAME}_OK : {NAME}_ERR_REF);"]
+
     def block(fn, ins, outs, prefix, indent="    "):
         return [indent + ln for ln in emit_function(fn, ins, outs, precision, prefix)]
 
@@ -391,8 +395,7 @@ def _source(design, graph: ControllerGraph, precision: str, f) -> str:
     # ---- output
     out += [f"int {name}_output(const {name}_state *s, const {R} meas[], const {R} ref[],",
             f"                  {R} u[], {R} d_hat[])", "{", "    int i;",
-            f"    int rc = ({name}_finite(meas, {NAME}_NMEAS) ? {NAME}_OK : {NAME}_ERR_MEAS)",
-            f"           | ({name}_finite(ref, {NAME}_NREF) ? {NAME}_OK : {NAME}_ERR_REF);",
+            *input_check,
             f"    if (rc == {NAME}_OK) {{",
             f"        {R} uc[{NAME}_NU], dh[{NAME}_NY], det;"]
     out += block(graph.output, [xin, min_, rin], [[f"uc[{i}]" for i in range(nu)],
@@ -420,8 +423,7 @@ def _source(design, graph: ControllerGraph, precision: str, f) -> str:
     # ---- update
     out += [f"int {name}_update({name}_state *s, const {R} meas[], const {R} ref[],",
             f"                  const {R} u_applied[])", "{", "    int i;",
-            f"    int rc = ({name}_finite(meas, {NAME}_NMEAS) ? {NAME}_OK : {NAME}_ERR_MEAS)",
-            f"           | ({name}_finite(ref, {NAME}_NREF) ? {NAME}_OK : {NAME}_ERR_REF);",
+            *input_check,
             f"    {R} dh[{NAME}_NY];"]
     if ns:
         out.append(f"    {R} xn[{NAME}_NSTATE];")
@@ -448,8 +450,7 @@ def _source(design, graph: ControllerGraph, precision: str, f) -> str:
     # ---- step
     out += [f"int {name}_step({name}_state *s, const {R} meas[], const {R} ref[],",
             f"                {R} u[], {R} d_hat[])", "{", "    int i;",
-            f"    int rc = ({name}_finite(meas, {NAME}_NMEAS) ? {NAME}_OK : {NAME}_ERR_MEAS)",
-            f"           | ({name}_finite(ref, {NAME}_NREF) ? {NAME}_OK : {NAME}_ERR_REF);",
+            *input_check,
             f"    {R} uc[{NAME}_NU], dh[{NAME}_NY];"]
     if ns:
         out.append(f"    {R} xn[{NAME}_NSTATE];")

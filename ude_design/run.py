@@ -43,8 +43,13 @@ def run_main(plant: str, out_dir=None, *, progress=print, duration: float | None
     t_start = time.perf_counter()
     pf = load_plant_file(plant)
     name = pf.plant.name
-    out = Path(out_dir) if out_dir else Path("out") / name
-    out.mkdir(parents=True, exist_ok=True)
+    # every table is read before anything is written: a bad input leaves no half-written folder
+    settings = VerifySettings.from_table(pf.verify, pf.plant)
+    if verify_samples:
+        settings = replace(settings, samples=verify_samples)
+    scenario = scenario_from_table(pf.simulation, pf.plant)
+    if duration is not None:
+        scenario = with_duration(scenario, duration)
     timings = {}
 
     def stage(label):
@@ -59,6 +64,8 @@ def run_main(plant: str, out_dir=None, *, progress=print, duration: float | None
         warnings.simplefilter("ignore")
         st = analyze_stability(d)
     timings["analyse_design_stability"] = time.perf_counter() - t0
+    out = Path(out_dir) if out_dir else Path("out") / name
+    out.mkdir(parents=True, exist_ok=True)
     (out / "design.json").write_text(json.dumps(design_dict(d, st), indent=2, allow_nan=False) + "\n")
 
     stage("generate C (double, float)")
@@ -72,17 +79,11 @@ def run_main(plant: str, out_dir=None, *, progress=print, duration: float | None
 
     stage("compile and verify on the host")
     t0 = time.perf_counter()
-    settings = VerifySettings.from_table(pf.verify, pf.plant)
-    if verify_samples:
-        settings = replace(settings, samples=verify_samples)
     host = {}
     for prec, lib_dir in libs.items():
         host[prec] = verify_library(d, load_controller(lib_dir), settings, stable=st.stable["discrete"])
     timings["verify_host"] = time.perf_counter() - t0
 
-    scenario = scenario_from_table(pf.simulation, pf.plant)
-    if duration is not None:
-        scenario = with_duration(scenario, duration)
     target_result = None
     tc = find_toolchain()
     if target and tc is not None:

@@ -40,8 +40,12 @@ class PlantFileError(UdeDesignError, ValueError):
     """A plant file (TOML) is malformed or has an invalid entry."""
 
 
-class ExpressionError(PlantFileError):
-    """An expression string is refused by the restricted parser."""
+class ExpressionError(PlantFileError, PlantError):
+    """An expression string is refused by the restricted parser.
+
+    Both a plant-file error and a plant error: the same strings reach the parser
+    from a plant file and from :func:`ude_design.plant.make_plant`.
+    """
 
 
 class AnalysisError(UdeDesignError, ValueError):

@@ -57,7 +57,7 @@ def test_parse_pole_refuses_other_values(bad):
 # ------------------------------------------------------------- pole specifications
 def test_settling_time_rule_is_the_2_percent_criterion():
     # t_s = 4/(zeta omega_n) -> omega_n = 4/(0.8*2) = 2.5; poles -zeta wn +- j wn sqrt(1-zeta^2)
-    # = -2 +- 1.5j; polynomial s^2 + 2 zeta wn s + wn^2 = s^2 + 4 s + 6.25 (paper-notes)
+    # = -2 +- 1.5j; polynomial s^2 + 2 zeta wn s + wn^2 = s^2 + 4 s + 6.25 (2 % criterion)
     coeffs, poles = spec_polynomial({"settling_time": 2.0, "damping": 0.8}, 2, "outer")
     assert [sp.Rational(c) for c in coeffs] == [1, 4, sp.Rational(25, 4)]
     assert sorted(poles, key=lambda z: z.imag) == pytest.approx([complex(-2, -1.5), complex(-2, 1.5)])

@@ -1,8 +1,8 @@
 """``ude-design run`` and ``ude-design report`` end to end, as a user runs them
 (a subprocess of the installed command), with ``--duration 1.0``.
 
-Expected design numbers are the paper's (section 7, with the settling-time
-reading of shared/paper-notes.md): relative degree 2, m = (6.25, 4),
+Expected design numbers are the paper's (section 7, with the 2 % settling-time
+criterion, docs/design.md): relative degree 2, m = (6.25, 4),
 observer double pole at -100 giving L = (200 + c3, 10000 + c2 + c3 (200 + c3)),
 eq. 37 eigenvalues -100 (three times) and -2 +- 1.5j. The case lists are read
 from the plant files with tomllib.

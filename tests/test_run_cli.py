@@ -151,7 +151,7 @@ def test_report_lists_every_case_of_both_files(report_out):
             assert f"**{n}**" in md and f"({stem}_{n}.png)" in md          # its figure
             assert re.search(rf"^{re.escape(stem + '/' + n)}\s", proc.stdout, re.M), n
     assert [(m["plant"], m["case"]) for m in metrics] == expected
-    assert len(metrics) == 12
+    assert len(metrics) == len(expected) >= 12
 
 
 def test_report_metrics_entries(report_out):
@@ -185,7 +185,7 @@ def test_report_figures_exist(report_out):
     _, out = report_out
     md = (out / "report.md").read_text()
     images = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
-    assert len(images) == 12
+    assert len(images) == len(json.loads((out / "metrics.json").read_text())) >= 12
     for img in images:
         data = (out / img).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000, img

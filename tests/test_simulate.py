@@ -133,8 +133,12 @@ CASES = {
     "fig6_square_true_states": ("srv02", "iol_udem", True, srv_square, SRV_X0, 0, 1.0),
     "fig7_sine_true_states": ("srv02", "iol_udem", True, srv_sine, SRV_X0, 0, 1.0),
     "encoder_4096": ("srv02", "observer_iol_udem", True, srv_square, SRV_X0, 4096, 1.0),
+    "noise_0p5mrad": ("srv02", "observer_iol_udem", True, srv_square, SRV_X0, 0, 1.0),
 }
-SQUARE_CASES = {"fig6_square", "fig6_square_true_states", "encoder_4096"}
+SQUARE_CASES = {"fig6_square", "fig6_square_true_states", "encoder_4096", "noise_0p5mrad"}
+# Measurement noise as docs/simulation.md specifies it: numpy's default_rng(seed),
+# one normal draw per sample for the measured output (sigma, seed of the file).
+NOISE = {"noise_0p5mrad": (0.0005, 1)}
 
 
 # ----------------------------------------------------------------------------- toolkit side, cached
@@ -170,7 +174,7 @@ def toolkit(plant, case):
 
 
 # ----------------------------------------------------------------------------- independent side
-def independent_run(d, plant, structure, true, reference, x0, counts, tmp):
+def independent_run(d, plant, structure, true, reference, x0, counts, tmp, noise=None):
     """The closed loop of the module docstring; returns a dict of per-sample arrays."""
     write_library(generate_library(d, "double"), tmp)
     ctl = load_controller(tmp)
@@ -180,6 +184,7 @@ def independent_run(d, plant, structure, true, reference, x0, counts, tmp):
     ref = reference(t).T                # (N, 3): r, r', r''
     f = rhs(plant, true)
     q = 2 * math.pi / counts if counts else 0.0
+    nz = np.random.default_rng(noise[1]).normal(0.0, noise[0], N) if noise else np.zeros(N)
     x = np.array(x0, float)
     X = np.zeros((N, 2))
     U, DH, MEAS = np.zeros(N), np.zeros(N), []
@@ -190,6 +195,7 @@ def independent_run(d, plant, structure, true, reference, x0, counts, tmp):
             meas = x.copy()             # states; for the SRV02 (y, y') = (theta, omega)
         else:
             meas = x[:1].copy()         # y = phi / theta
+        meas[0] += nz[k]
         if q:
             meas[0] = q * math.floor(meas[0] / q + 0.5)
         MEAS.append(meas)
@@ -245,7 +251,7 @@ def independent(case, tmp_path_factory):
         plant, structure, true, reference, x0, counts, _ = CASES[case]
         d, sc, res, met = toolkit(plant, case)
         _INDEP[case] = independent_run(d, plant, structure, true, reference, x0, counts,
-                                       tmp_path_factory.mktemp(case))
+                                       tmp_path_factory.mktemp(case), NOISE.get(case))
     return _INDEP[case]
 
 

@@ -220,10 +220,15 @@ def test_with_duration_shrinks_the_transient(srv02):
 
 
 def test_example_files_parse():
-    for plant, n in (("wing-rock", 7), ("srv02", 5)):
+    # every [[simulation.cases]] entry of the files (read with tomllib) becomes one case
+    import tomllib
+    from ude_design.resources import examples_dir
+    for plant, stem in (("wing-rock", "wing_rock"), ("srv02", "srv02")):
+        doc = tomllib.loads((examples_dir() / f"{stem}.toml").read_text())
+        names = [c["name"] for c in doc["simulation"]["cases"]]
         pf = load_plant_file(plant)
         cases = cases_from_table(pf.simulation, pf.plant)
-        assert len(cases) == n and len({c.name for c in cases}) == n
+        assert [c.name for c in cases] == names and len(set(names)) == len(names) >= 5
 
 
 # ----------------------------------------------------------------------------- errors

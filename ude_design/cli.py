@@ -156,8 +156,6 @@ def _cmd_verify(args) -> int:
             if not args.library:
                 write_library(generate_library(d, prec), lib_dir)
             ctl = load_controller(lib_dir)
-            if ctl.manifest["precision"] != prec and args.library:
-                prec = ctl.manifest["precision"]
             results.append(verify_library(d, ctl, settings, stable=st.stable["discrete"]))
     passed = all(r.passed for r in results)
     if args.json:

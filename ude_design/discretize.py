@@ -184,7 +184,7 @@ def discrete_step(controller, T: float, method: str) -> DiscreteStep:
     else:
         h = sdot.xreplace({s: sp.Integer(0) for s in c.s})
         nxt = Ad * svec + Bd * h
-        x_next = [sp.expand(nxt[i]) if False else nxt[i] for i in range(n)]
+        x_next = [nxt[i] for i in range(n)]
     to_u = dict(zip(c.ua, c.u))
     fused = tuple(sp.sympify(e).xreplace(to_u) for e in x_next)
     return DiscreteStep(method=method, sample_time=float(T), base=c.base, u=c.u, d_hat=c.d_hat,

@@ -411,10 +411,7 @@ def _source(design, graph: ControllerGraph, precision: str, f) -> str:
             "            if (d_hat != NULL) {",
             f"                for (i = 0; i < {NAME}_NY; ++i) {{", "                    d_hat[i] = dh[i];", "                }",
             "            }", f"            return {NAME}_OK;", "        } else {",
-            f"            rc = {NAME}_ERR_NUMERIC;", "        }" if not singular else "        }", "    }"]
-    if singular:
-        # close the dangling else chain properly
-        pass
+            f"            rc = {NAME}_ERR_NUMERIC;", "        }", "    }"]
     out += [f"    for (i = 0; i < {NAME}_NU; ++i) {{", "        u[i] = s->u_last[i];", "    }",
             "    if (d_hat != NULL) {",
             f"        for (i = 0; i < {NAME}_NY; ++i) {{", "            d_hat[i] = s->d_hat_last[i];", "        }",

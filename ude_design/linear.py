@@ -23,10 +23,11 @@ from dataclasses import dataclass
 import numpy as np
 import sympy as sp
 
+from .plant import TIME
 from .program import Program
 
 __all__ = ["LinearController", "LinearPlant", "linear_controller", "linear_plant",
-           "closed_loop", "operating_measurement"]
+           "closed_loop", "operating_measurement", "operating_reference"]
 
 
 @dataclass(frozen=True)
@@ -66,6 +67,17 @@ def operating_measurement(design) -> list:
     return [float(sp.sympify(e).xreplace(x0).xreplace(dict(plant.nominal))) for e in plant.outputs]
 
 
+def operating_reference(design) -> list:
+    """``ref`` at the operating point: each output's value there, derivatives 0."""
+    plant = design.plant
+    y0 = [float(sp.sympify(e).xreplace(dict(zip(plant.states, plant.operating_point)))
+                .xreplace(dict(plant.nominal))) for e in plant.outputs]
+    out = []
+    for i, lam in enumerate(design.analysis.relative_degree):
+        out += [y0[i]] + [0.0] * lam
+    return out
+
+
 def _operating_subs(design) -> dict:
     c = design.controller
     plant = design.plant
@@ -73,12 +85,7 @@ def _operating_subs(design) -> dict:
     subs = dict(zip(c.meas, [sp.Float(v) for v in meas0]))
     s0 = [sp.sympify(e).xreplace(subs) for e in c.init]
     subs.update(zip(c.s, s0))
-    y0 = [float(sp.sympify(e).xreplace(dict(zip(plant.states, plant.operating_point)))
-                .xreplace(dict(plant.nominal))) for e in plant.outputs]
-    ref0 = []
-    for i, lam in enumerate(design.analysis.relative_degree):
-        ref0 += [y0[i]] + [0.0] * lam
-    subs.update(zip(c.ref, [sp.Float(v) for v in ref0]))
+    subs.update(zip(c.ref, [sp.Float(v) for v in operating_reference(design)]))
     subs.update(zip(c.ua, plant.operating_input))
     return subs
 
@@ -141,8 +148,6 @@ def linear_plant(design, kind: str) -> LinearPlant:
         xi = an.xi_true if which == "true" else an.xi
         exprs = sp.Matrix(xi.inline())
         subs = dict(zip(plant.states, plant.operating_point))
-        subs[sp.Symbol("t", real=True)] = sp.Integer(0)
-        from .plant import TIME
         subs[TIME] = sp.Integer(0)
         J = exprs.jacobian(sp.Matrix(plant.states)).xreplace(subs)
         M = _np(J, exprs.rows, plant.n)

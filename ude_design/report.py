@@ -14,7 +14,6 @@ import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 
 from .figures import case_figure
 from .metrics import case_metrics
@@ -152,6 +151,3 @@ def paper_report(out_dir, *, plants=PAPER_PLANTS, duration: float | None = None,
                         "evaluated on the trajectory."])
     return all_outcomes
 
-
-def finite_or_none(v):
-    return float(v) if v is not None and np.isfinite(v) else None

@@ -26,7 +26,7 @@ from .figures import case_figure
 from .metrics import case_metrics
 from .pipeline import design_of
 from .plantfile import load_plant_file
-from .report import eigen_table, metrics_table
+from .report import CaseOutcome, eigen_table, metrics_table
 from .scenario import scenario_from_table, with_duration
 from .simulate import simulate
 from .stability import analyze_stability
@@ -123,11 +123,7 @@ def run_main(plant: str, out_dir=None, *, progress=print, duration: float | None
 
     stage("write the report")
 
-    class _O:  # the report tables take case outcomes
-        pass
-    o = _O()
-    o.metrics, o.design_key = met, "{}"
-    o.scenario = scenario
+    o = CaseOutcome(name, scenario, "{}", met, fig.name)
     g = d.gains_dict()
     lines = [f"# {name}: {d.structure}", "", pf.description, "",
              f"- relative degree {list(an.relative_degree)}; a_bar = {g['a_bar']}, b0 = {g['b0']}",

@@ -31,7 +31,6 @@ from .clib import _cc
 from .errors import BuildError, SimulationError
 from .export import generate_library, write_library
 from .plant import TIME
-from .program import Program
 from .scenario import Scenario
 
 __all__ = ["SimResult", "Simulator", "simulate", "actual_d", "harness_source"]
@@ -75,12 +74,18 @@ class SimResult:
         return None
 
 
-def _rhs_function(plant, which: str) -> ca.Function:
+def _plant_symbols(plant):
+    """CasADi ``x``, ``u``, ``t`` and the map from the plant's SymPy symbols to them."""
     x = ca.SX.sym("x", plant.n)
     u = ca.SX.sym("u", plant.m)
     t = ca.SX.sym("t", 1)
     syms = {**{s: x[i] for i, s in enumerate(plant.states)},
             **{s: u[i] for i, s in enumerate(plant.inputs)}, TIME: t[0]}
+    return x, u, t, syms
+
+
+def _rhs_function(plant, which: str) -> ca.Function:
+    x, u, t, syms = _plant_symbols(plant)
     dx = to_casadi(list(plant.rhs(which)), syms)
     _, _, c = plant.model(which)
     y = to_casadi(list(c), syms)
@@ -90,11 +95,7 @@ def _rhs_function(plant, which: str) -> ca.Function:
 
 def _meas_function(design, which: str) -> ca.Function:
     plant = design.plant
-    x = ca.SX.sym("x", plant.n)
-    u = ca.SX.sym("u", plant.m)
-    t = ca.SX.sym("t", 1)
-    syms = {**{s: x[i] for i, s in enumerate(plant.states)},
-            **{s: u[i] for i, s in enumerate(plant.inputs)}, TIME: t[0]}
+    x, u, t, syms = _plant_symbols(plant)
     st = design.structure
     if st in ("iol", "iol_ude"):
         vals = [x[i] for i in range(plant.n)]
@@ -235,8 +236,7 @@ def actual_d(design, x: np.ndarray, u: np.ndarray, t: np.ndarray, which: str) ->
     lams = an.relative_degree
     true = which == "true"
     xi, a, b = (an.xi_true, an.a_true, an.b_true) if true else (an.xi, an.a, an.b)
-    prog = xi.concat(a).concat(b)
-    vals = Program(prog.assignments, prog.results).inline()
+    vals = xi.concat(a).concat(b).inline()
     nx = len(xi)
     ybar, a_e, b_e = vals[:nx], vals[nx:nx + m], vals[nx + m:]
     exprs = []

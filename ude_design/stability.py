@@ -311,8 +311,7 @@ def analyze_stability(design) -> Stability:
     rec = _recommended(ctrl, p_ude, e_impl, design.discretization) if stable["implemented"] else None
 
     # where eq. 36 and the implemented loop differ
-    e_impl_sys = [z for z in e_impl]
-    if len(e36) == len(e_impl_sys) and _close_sets(e36, e_impl_sys):
+    if len(e36) == len(e_impl) and _close_sets(e36, e_impl):
         notes.append("eq. 37 and the implemented loop (UDE form) have the same eigenvalues")
     else:
         why = []
@@ -321,10 +320,10 @@ def analyze_stability(design) -> Stability:
                        "form an extended-state observer with polynomial "
                        "s*det(sI - A_p + L C_p) + beta_lam/tau instead of "
                        "det(sI - A_p + L C_p)*(s + 1/tau) (eq. 35 assumes true derivatives)")
-        if design.structure in ("iol", "iol_ude") and len(e_impl_sys) != len(e36):
+        if design.structure in ("iol", "iol_ude") and len(e_impl) != len(e36):
             why.append("the implemented loop includes the plant's internal dynamics")
-        if len(e36) != len(e_impl_sys):
-            why.append(f"eq. 36 has {len(e36)} states, the implemented loop {len(e_impl_sys)}")
+        if len(e36) != len(e_impl):
+            why.append(f"eq. 36 has {len(e36)} states, the implemented loop {len(e_impl)}")
         notes.append("eq. 37 and the implemented loop disagree: " + "; ".join(why or ["see eigenvalues"]))
     if not _close_sets(e_impl, e_true):
         notes.append("with the true plant the loop's eigenvalues move: d depends on the state "

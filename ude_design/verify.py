@@ -36,6 +36,7 @@ import numpy as np
 
 from .errors import VerificationError
 from .plantfile import thaw
+from .linear import _operating_subs, operating_measurement, operating_reference
 from .plantsim import PlantModel
 from .reference import ReferenceController
 
@@ -157,7 +158,6 @@ def _samples(design, ref_ctl: ReferenceController, settings: VerifySettings, dty
     rng = np.random.default_rng(settings.seed)
     N = settings.samples
     c = design.controller
-    from .linear import _operating_subs, operating_measurement
     meas0 = np.array(operating_measurement(design))
     subs = _operating_subs(design)
     x_op = np.array([float(subs[s]) for s in c.s]) if c.nstate else np.zeros(0)
@@ -169,9 +169,7 @@ def _samples(design, ref_ctl: ReferenceController, settings: VerifySettings, dty
     def box(center, width, n):
         return (center[:, None] + width * rng.uniform(-1, 1, size=(len(center), n))).astype(dtype)
 
-    X = box(x_op, widths[:, None] if c.nstate else 0.0, N) if c.nstate else np.zeros((0, N), dtype)
-    if c.nstate:
-        X = (x_op[:, None] + widths[:, None] * rng.uniform(-1, 1, size=(c.nstate, N))).astype(dtype)
+    X = box(x_op, widths[:, None], N) if c.nstate else np.zeros((0, N), dtype)
     M = box(meas0, settings.meas_range, N)
     Rf = box(ref_op, settings.ref_range, N)
     UA = box(u_op, settings.u_range, N)
@@ -248,13 +246,6 @@ def step_equivalence(design, ctl, settings: VerifySettings | None = None) -> Ste
                       worst=worst_name, skipped_samples=int(N - ok.sum()))
 
 
-def _ref_vector(design, y0) -> np.ndarray:
-    out = []
-    for i, lam in enumerate(design.analysis.relative_degree):
-        out += [float(y0[i])] + [0.0] * lam
-    return np.array(out)
-
-
 def closed_loop(design, ctl, settings: VerifySettings | None = None, *, stable: bool = True) -> ClosedLoopResult:
     """Item 2 of the module docstring."""
     settings = settings or VerifySettings.from_table({}, design.plant)
@@ -268,9 +259,7 @@ def closed_loop(design, ctl, settings: VerifySettings | None = None, *, stable: 
     T = design.sample_time
     N = int(round(settings.duration / T))
     x0 = np.array(settings.initial_state, float)
-    ops = [float(v) for v in design.plant.operating_point]
-    y_op = PlantModel(design, "nominal").outputs(ops, 0.0)
-    r = _ref_vector(design, y_op)
+    r = np.array(operating_reference(design))
     runs = []
     for which in ("c", "ref"):
         x = x0.copy()

@@ -17,12 +17,12 @@ import hashlib
 import json
 import shutil
 import subprocess
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import BuildError, require
+from ..cache import cache_dir as cache_dir_of, cached_object
 
 __all__ = ["STRICT_FLAGS", "FP_FLAGS", "compile_shared", "load_controller", "Controller"]
 
@@ -46,30 +46,29 @@ def compile_shared(directory: str | Path, *, opt: str = "-O2", extra: list | Non
                    cache_dir: str | Path | None = None) -> Path:
     """Build ``<name>.c`` of a library folder into a shared object (strict flags).
 
-    The object is cached by the hash of the sources, in ``cache_dir`` (default: a
-    ``.build`` folder in the system temporary directory).
+    The object is cached by the hash of the sources, flags and compiler, in
+    ``cache_dir`` (default: the per-user cache of :func:`ude_design.cache.cache_dir`,
+    whose objects are loaded only when their recorded hashes match).
     """
     d = Path(directory)
     manifest = json.loads((d / "manifest.json").read_text())
     name = manifest["name"]
     src = d / f"{name}.c"
     hdr = d / f"{name}.h"
-    key = hashlib.sha256(src.read_bytes() + hdr.read_bytes() + opt.encode()
-                         + " ".join([*FP_FLAGS, *(extra or [])]).encode()).hexdigest()[:16]
-    cache = Path(cache_dir) if cache_dir else Path(tempfile.gettempdir()) / "ude_design_build"
-    cache.mkdir(parents=True, exist_ok=True)
-    out = cache / f"{name}_{key}.so"
-    if out.exists():
-        return out
-    tmp = cache / f".{name}_{key}.{id(out)}.so"
-    cmd = [_cc(), *STRICT_FLAGS, *FP_FLAGS, opt, "-shared", "-fPIC", "-I", str(d), str(src), "-o", str(tmp),
-           "-lm", *(extra or [])]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
-    if proc.returncode != 0:
-        first = (proc.stderr.strip().splitlines() or ["(no output)"])[0]
-        raise BuildError(f"compiling {src} failed: {first}")
-    tmp.replace(out)
-    return out
+    cc = _cc()
+    flags = [*STRICT_FLAGS, *FP_FLAGS, opt, "-shared", "-fPIC"]
+    key = hashlib.sha256(b"\0".join([src.read_bytes(), hdr.read_bytes(), cc.encode(),
+                                      " ".join([*flags, *(extra or [])]).encode()])).hexdigest()
+    cache = cache_dir_of(cache_dir)
+
+    def build(tmp: Path) -> None:
+        cmd = [cc, *flags, "-I", str(d), str(src), "-o", str(tmp), "-lm", *(extra or [])]
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            first = (proc.stderr.strip().splitlines() or ["(no output)"])[0]
+            raise BuildError(f"compiling {src} failed: {first}")
+
+    return cached_object(cache, f"{name}_{key[:16]}.so", key, build)
 
 
 class Controller:

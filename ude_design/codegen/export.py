@@ -20,6 +20,7 @@ from .cemit import emit_function, finite_helper, headroom, literal
 from ..design import structures
 from ..design.controller import output_unit
 from ..errors import CodegenError, require
+from ..inert import c_text, check_c_file
 from .buildfiles import cmake_fragment, example_main
 from .graph import ControllerGraph, build_graph
 from .refgen import reference_files
@@ -63,8 +64,9 @@ class CLibrary:
         return self.files[f"{self.name}.c"]
 
 
-def _c_comment(text: str) -> str:
-    return text.replace("*/", "* /")
+def _c_comment(line: str) -> str:
+    """One line of a block comment, inert whatever labels it carries (:func:`ude_design.inert.c_text`)."""
+    return c_text(line)
 
 
 def _facts(design, graph: ControllerGraph, precision: str) -> dict:
@@ -171,6 +173,9 @@ def generate_library(design, precision: str = "double", graph: ControllerGraph |
         "example_main.c": example_main(design, name, precision),
         **ref_files,
     }
+    for fname, text in files.items():
+        if not fname.endswith(".json"):
+            check_c_file(fname, text)
     return CLibrary(name=name, precision=precision, files=files, manifest=facts)
 
 

@@ -31,6 +31,7 @@ from typing import Iterable, Mapping, Sequence
 import sympy as sp
 
 from ..errors import NotAffineError, PlantError
+from ..inert import check_label
 
 __all__ = ["Plant", "make_plant", "TIME", "RESERVED_NAMES", "NAME_PATTERN", "NAME_MAX_LENGTH",
            "SYMBOL_MAX_LENGTH", "C_RESERVED_NAMES", "check_plant_name", "to_number_expr"]
@@ -360,8 +361,7 @@ class Plant:
                     raise PlantError(
                         f"{table} entry {key!r} names no state, input, output or parameter"
                     )
-                if not isinstance(text, str):
-                    raise PlantError(f"{table} entry {key!r} must be a string")
+                check_label(text, f"{table} entry {key!r}")
 
     def _check_finite_with_values(self) -> None:
         """Dynamics and outputs stay finite expressions once the parameters get their values."""

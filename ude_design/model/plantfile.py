@@ -19,6 +19,7 @@ from types import MappingProxyType
 from typing import Any, Mapping
 
 from ..errors import PlantError, PlantFileError, require
+from ..inert import check_label
 from .plant import Plant, make_plant
 from ..resources import examples_dir
 
@@ -147,8 +148,7 @@ def _parse(doc: Mapping, source: str) -> PlantFile:
                                      or not all(isinstance(v, str) for v in output_names)):
         raise PlantFileError("plant.output_names must be a list of strings")
     description = doc.get("description", "")
-    if not isinstance(description, str):
-        raise PlantFileError("'description' must be a string")
+    check_label(description, "'description'", error=PlantFileError, multiline=True, max_len=4000)
     plant = make_plant(
         name,
         states=_string_list(plant_t, "states"),

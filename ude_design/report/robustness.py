@@ -25,6 +25,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .figures import PANELS  # noqa: E402
+from .style import INERT_TEXT  # noqa: E402
 from ..design import structures  # noqa: E402
 
 __all__ = ["write_report", "grid1d_figure", "grid2d_figure", "montecarlo_figure", "worst_figure",
@@ -302,11 +303,7 @@ def answer_lines(result) -> list:
     return lines
 
 
-def write_report(result, out_dir: str | Path | None = None) -> list:
-    """Save the figures and ``report.md`` of ``result``; returns the paths written."""
-    out = Path(out_dir) if out_dir else Path(result.out_dir)
-    sm = result.summary
-    name = sm["plant"]
+def _figures(result, sm) -> list:
     figs = []
     if sm["kind"] == "monte_carlo":
         figs.append(("montecarlo", montecarlo_figure(result), "Monte Carlo: CDFs of the error and |u|"))
@@ -316,12 +313,23 @@ def write_report(result, out_dir: str | Path | None = None) -> list:
         figs.append(("map", grid2d_figure(result), "the metrics over the grid"))
     if result.worst is not None:
         figs.append(("worst", worst_figure(result), "the worst sample"))
+    return figs
+
+
+def write_report(result, out_dir: str | Path | None = None) -> list:
+    """Save the figures and ``report.md`` of ``result``; returns the paths written."""
+    out = Path(out_dir) if out_dir else Path(result.out_dir)
+    sm = result.summary
+    name = sm["plant"]
+    with matplotlib.rc_context(INERT_TEXT):
+        figs = _figures(result, sm)
     paths = []
     for key, fig, _ in figs:
         p = out / f"{name}_robustness_{key}.png"
         fig.savefig(p, dpi=90)
         plt.close(fig)
         paths.append(p)
+
     dis = sm["disagreements"]
     q = sm["quantiles"]
     lines = [f"# Robustness of {name} ({sm['structure']}), case {sm['case']}", "",

@@ -23,7 +23,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.backends.backend_svg import FigureCanvasSVG
 from matplotlib.figure import Figure
 
-__all__ = ["DPI", "WIDTH_IN", "RC", "FORMATS", "figure_style", "new_figure", "save_figure",
+__all__ = ["DPI", "WIDTH_IN", "RC", "INERT_TEXT", "FORMATS", "figure_style", "new_figure", "save_figure",
            "check_format"]
 
 #: Resolution of PNG files (dots per inch at the figure's print size).
@@ -33,8 +33,13 @@ WIDTH_IN = 6.5
 #: Figure formats: the default PNG and the vector option.
 FORMATS = ("png", "svg")
 
+#: User text (units, descriptions, case titles, labels) is never parsed as mathtext:
+#: a ``$`` in a label is a dollar sign (docs/security.md). Part of :data:`RC`.
+INERT_TEXT = {"text.parse_math": False}
+
 #: Font sizes (points at the print size) and line styles of every figure.
 RC = {
+    **INERT_TEXT,
     "font.size": 9.0,
     "axes.titlesize": 9.5,
     "axes.labelsize": 9.0,

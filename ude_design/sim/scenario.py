@@ -45,6 +45,7 @@ import numpy as np
 import sympy as sp
 
 from ..errors import SimulationError
+from ..inert import check_label
 from ..model.expressions import parse_expression
 from ..model.plantfile import thaw
 from ..model.program import _drop_dirac
@@ -313,7 +314,9 @@ def cases_from_table(table: Mapping | None, plant) -> list[Scenario]:
             raise SimulationError(f"{where}: duplicate case name {case['name']!r}")
         seen.add(case["name"])
         merged = {**base, **{k: v for k, v in case.items() if k in _SIM_KEYS}}
-        out.append(_build(merged, plant, case["name"], case.get("title", case["name"]),
+        title = check_label(case.get("title", case["name"]), f"{where} ({case['name']}): title",
+                            error=SimulationError)
+        out.append(_build(merged, plant, case["name"], title,
                           _overrides(case, where)))
     return out
 

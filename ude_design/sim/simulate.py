@@ -31,6 +31,7 @@ from ..codegen.cemit import emit_function
 from ..codegen.clib import _cc
 from ..design.limits import check_sample_count
 from ..errors import BuildError, SimulationError, require
+from ..cache import cache_dir as guarded_cache_dir, cached_object
 from ..codegen.export import generate_library, write_library
 from ..design import structures
 from ..model.plant import TIME
@@ -212,23 +213,27 @@ def harness_source(design, name: str, which: str) -> str:
     return "\n".join(src)
 
 
+_SIM_FLAGS = ("-std=c99", "-O2", "-shared", "-fPIC")
+
+
 def _build(lib_dir: Path, harness: str, name: str, cache: Path) -> Path:
     src = (lib_dir / f"{name}.c").read_text()
-    key = hashlib.sha256((src + harness).encode()).hexdigest()[:16]
-    so = cache / f"sim_{name}_{key}.so"
-    if so.exists():
-        return so
-    hpath = cache / f"sim_{name}_{key}.c"
-    hpath.write_text(harness)
-    tmp = cache / f".sim_{name}_{key}.{id(so)}.so"
-    cmd = [_cc(), "-std=c99", "-O2", "-shared", "-fPIC", "-I", str(lib_dir), str(lib_dir / f"{name}.c"),
-           str(hpath), "-o", str(tmp), "-lm"]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise BuildError(f"building the simulation harness failed: "
-                         f"{(proc.stderr.strip().splitlines() or ['?'])[0]}")
-    tmp.replace(so)
-    return so
+    hdr = (lib_dir / f"{name}.h").read_text()
+    cc = _cc()
+    key = hashlib.sha256("\0".join([src, hdr, harness, cc, " ".join(_SIM_FLAGS)]).encode()).hexdigest()
+
+    def build(tmp: Path) -> None:
+        with tempfile.TemporaryDirectory(prefix="ude_sim_src_") as sdir:
+            hpath = Path(sdir) / "harness.c"
+            hpath.write_text(harness)
+            cmd = [cc, *_SIM_FLAGS, "-I", str(lib_dir), str(lib_dir / f"{name}.c"), str(hpath),
+                   "-o", str(tmp), "-lm"]
+            proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise BuildError(f"building the simulation harness failed: "
+                             f"{(proc.stderr.strip().splitlines() or ['?'])[0]}")
+
+    return cached_object(cache, f"sim_{name}_{key[:16]}.so", key, build)
 
 
 def actual_d(design, x: np.ndarray, u: np.ndarray, t: np.ndarray, which: str) -> np.ndarray:
@@ -278,8 +283,7 @@ class Simulator:
         self.which = which
         plant = design.plant
         name = plant.name
-        cache = Path(cache_dir) if cache_dir else Path(tempfile.gettempdir()) / "ude_design_build"
-        cache.mkdir(parents=True, exist_ok=True)
+        cache = guarded_cache_dir(cache_dir)
         with tempfile.TemporaryDirectory(prefix="ude_sim_") as tmp:
             if lib_dir is None:
                 ld = Path(tmp) / "lib"

@@ -266,9 +266,6 @@ def noise_seed(seed: int) -> int:
 
 
 def _cache(cache_dir):
-    import tempfile
-    from pathlib import Path
-    d = Path(cache_dir) if cache_dir else Path(tempfile.gettempdir()) / "ude_design_build"
-    d.mkdir(parents=True, exist_ok=True)
-    return d
+    from ...cache import cache_dir as guarded_cache_dir
+    return guarded_cache_dir(cache_dir)
 

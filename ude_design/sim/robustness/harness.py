@@ -41,6 +41,7 @@ from ...codegen.cemit import emit_function
 from ...codegen.clib import _cc
 from ...codegen.export import generate_library
 from ...errors import BuildError
+from ...cache import cache_dir as guarded_cache_dir, cached_object, object_from_bytes
 from ...model.bridge import to_casadi
 from ...model.plant import TIME
 from .model import SamplePlant, split_time_terms
@@ -65,14 +66,8 @@ class HarnessBuild:
 
     def to_path(self, directory: str | Path) -> Path:
         """Write the shared object (once) to ``directory`` and return its path."""
-        d = Path(directory)
-        d.mkdir(parents=True, exist_ok=True)
-        path = d / f"ude_batch_{self.sha256[:20]}.so"
-        if not path.exists():
-            tmp = d / f".{path.name}.{id(self)}.tmp"
-            tmp.write_bytes(self.so_bytes)
-            tmp.replace(path)
-        return path
+        return object_from_bytes(guarded_cache_dir(directory), f"ude_batch_{self.sha256[:20]}.so",
+                                 self.so_bytes, self.sha256)
 
 
 def _syms_sx(sp_syms, name):
@@ -357,9 +352,7 @@ int ude_batch(long B, long N, int sub, double T, double blowup, const double *x0
 
 
 def _cache_dir(cache_dir=None) -> Path:
-    d = Path(cache_dir) if cache_dir else Path(tempfile.gettempdir()) / "ude_design_build"
-    d.mkdir(parents=True, exist_ok=True)
-    return d
+    return guarded_cache_dir(cache_dir)
 
 
 def build_harness(design, sp_plant: SamplePlant, *, cache_dir=None) -> HarnessBuild:
@@ -377,22 +370,20 @@ def build_harness(design, sp_plant: SamplePlant, *, cache_dir=None) -> HarnessBu
     key = hashlib.sha256("\0".join([lib.source, lib.header, hsrc, " ".join(CFLAGS), cc]).encode()
                          ).hexdigest()
     cache = _cache_dir(cache_dir)
-    so = cache / f"batch_{name}_{key[:20]}.so"
-    if not so.exists():
+
+    def build(out: Path) -> None:
         with tempfile.TemporaryDirectory(prefix="ude_batch_") as tmp:
             tdir = Path(tmp)
             (tdir / f"{name}.c").write_text(lib.source)
             (tdir / f"{name}.h").write_text(lib.header)
             (tdir / "harness.c").write_text(hsrc)
-            out = tdir / "h.so"
             cmd = [cc, *CFLAGS, "-I", str(tdir), str(tdir / "harness.c"), "-o", str(out), "-lm"]
             proc = subprocess.run(cmd, capture_output=True, text=True)
             if proc.returncode != 0:
                 raise BuildError("building the batched simulation harness failed: "
                                  f"{(proc.stderr.strip().splitlines() or ['?'])[0]}")
-            tmp_so = cache / f".{so.name}.{id(out)}"
-            tmp_so.write_bytes(out.read_bytes())
-            tmp_so.replace(so)
+
+    so = cached_object(cache, f"batch_{name}_{key[:20]}.so", key, build)
     data = so.read_bytes()
     sha = hashlib.sha256(data).hexdigest()
     meta = dict(meta, source_key=key)

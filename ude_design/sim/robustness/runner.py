@@ -7,7 +7,6 @@ This module imports only ``ctypes`` and ``numpy``, so that worker processes
 from __future__ import annotations
 
 import ctypes
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -112,23 +111,17 @@ def load_harness(sha256: str, meta: dict, *, path: str | None = None, so_bytes: 
     h = _LOADED.get(sha256)
     if h is not None:
         return h
-    import hashlib
+    from ...cache import cache_dir as guarded_cache_dir, file_sha256, object_from_bytes
     use = None
-    if path is not None and Path(path).is_file():
-        if hashlib.sha256(Path(path).read_bytes()).hexdigest() == sha256:
+    if path is not None and Path(path).is_file() and not Path(path).is_symlink():
+        guarded_cache_dir(Path(path).parent)
+        if file_sha256(path) == sha256:
             use = Path(path)
     if use is None:
         if so_bytes is None:
             raise FileNotFoundError(f"the simulation harness {sha256[:12]} is not on this machine")
-        if hashlib.sha256(so_bytes).hexdigest() != sha256:
-            raise ValueError("the simulation harness bytes do not match their hash")
-        d = Path(cache_dir) if cache_dir else Path(tempfile.gettempdir()) / "ude_design_build"
-        d.mkdir(parents=True, exist_ok=True)
-        use = d / f"ude_batch_{sha256[:20]}.so"
-        if not use.exists():
-            tmp = d / f".{use.name}.{id(so_bytes)}.tmp"
-            tmp.write_bytes(so_bytes)
-            tmp.replace(use)
+        use = object_from_bytes(guarded_cache_dir(cache_dir), f"ude_batch_{sha256[:20]}.so",
+                                so_bytes, sha256)
     h = BatchHarness(use, meta)
     _LOADED[sha256] = h
     return h

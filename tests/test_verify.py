@@ -72,7 +72,9 @@ def test_committed_library_verifies(loaded, build_dir, plant, folder, precision)
     assert step.samples >= 10000 and step.skipped_samples == 0
     assert step.bound == {"double": 1e-12, "float": 1e-5}[precision]
     assert step.max_rel_err <= step.bound
-    assert loop.ran and loop.passed and loop.duration == settings.duration
+    # no [verify].duration: closed_loop_samples (5000) samples of T = 1 ms = 5 s
+    assert settings.duration is None and settings.closed_loop_samples == 5000
+    assert loop.ran and loop.passed and loop.duration == pytest.approx(5.0, rel=1e-12)
     assert loop.max_abs_u > 0 and loop.max_abs_u_diff <= loop.bound * loop.max_abs_u
     assert report.passed
 
@@ -92,7 +94,7 @@ def test_cli_verify_json():
     assert {"max_rel_err", "samples", "bound"} <= set(body["step"])
     assert {"max_abs_u_diff", "max_abs_y_diff", "duration"} <= set(body["closed_loop"])
     assert body["step"]["samples"] >= 10000 and body["step"]["max_rel_err"] <= 1e-12
-    assert body["step"]["bound"] == 1e-12 and body["closed_loop"]["duration"] == 2.0
+    assert body["step"]["bound"] == 1e-12 and body["closed_loop"]["duration"] == pytest.approx(5.0)
     # the default (--precision both): one result per precision
     body = json.loads(both)
     assert body["passed"] is True

@@ -29,6 +29,7 @@ from math import factorial
 
 import mpmath
 import numpy as np
+import scipy.linalg
 import sympy as sp
 
 from ..errors import DesignError
@@ -98,31 +99,30 @@ def numeric_pair(A: np.ndarray, T: float, method: str) -> tuple[np.ndarray, np.n
     aug = np.zeros((2 * n, 2 * n))
     aug[:n, :n] = A * T
     aug[:n, n:] = I * T
-    E = expm_small(aug)
+    E = expm_scaled(aug)
     return E[:n, :n], E[:n, n:]
 
 
-def expm_small(M: np.ndarray) -> np.ndarray:
-    """``e^M`` of a small matrix: scaling and squaring with an order-16 Taylor series.
+def expm_scaled(M: np.ndarray) -> np.ndarray:
+    """``e^M``, computed on the balanced matrix so that the units of the states do not matter.
 
-    Much cheaper than a general routine for the 2-10 state matrices scanned in
-    the stability analysis, and accurate to rounding for them.
+    ``M`` is first balanced by a diagonal similarity, ``M = D B D^-1`` (LAPACK's
+    ``gebal`` through :func:`scipy.linalg.matrix_balance`, no permutation), then
+    ``e^M = D e^B D^-1`` with :func:`scipy.linalg.expm`. A plant written in units whose
+    states differ by many orders of magnitude (a MEMS actuator in SI units: metres of
+    1e-6, coulombs of 1e-13) gives an augmented sampled matrix whose entries span 30
+    orders; the scaling and squaring of ``M`` itself loses the small entries, the
+    balanced one keeps them to rounding (tests/test_scale.py checks it against 60-digit
+    mpmath). The balancing is exact (powers of 2), so nothing is lost in the transform.
     """
     M = np.asarray(M, float)
-    n = M.shape[0]
-    if n == 0:
+    if M.size == 0:
         return np.zeros((0, 0))
-    norm = float(np.max(np.sum(np.abs(M), axis=1)))
-    s = max(0, int(np.ceil(np.log2(norm / 0.25))) if norm > 0 else 0)
-    X = M / (2.0 ** s)
-    E = np.eye(n)
-    term = np.eye(n)
-    for k in range(1, 17):
-        term = term @ X / k
-        E = E + term
-    for _ in range(s):
-        E = E @ E
-    return E
+    if not np.all(np.isfinite(M)):
+        return np.full(M.shape, np.inf)
+    B, (d, _perm) = scipy.linalg.matrix_balance(M, permute=False, separate=True)
+    E = scipy.linalg.expm(B)
+    return (d[:, None] * E) / d[None, :]
 
 
 # --------------------------------------------------------------------------- step

@@ -35,6 +35,7 @@ import sympy as sp
 from ..model.bridge import to_casadi
 from ..model.equilibrium import PlantFunctions, output_equilibrium, parameter_values
 from ..model.program import Program
+from ..model.scales import input_scales, state_scales
 from . import structures
 
 __all__ = ["LoopPoint", "ControllerFunctions", "controller_functions", "measurement_function",
@@ -182,8 +183,29 @@ def loop_equilibrium(design, which: str = "nominal", *, values: Mapping | None =
             break
         step = np.linalg.lstsq(J, -res, rcond=None)[0]
         s = s + step
-        if np.max(np.abs(step)) <= 1e-13 * max(1.0, float(np.max(np.abs(s)))):
+        if np.max(np.abs(step)) <= 1e-13 * float(np.max(np.abs(s))):
             break
+
+    # Typical magnitudes of each equation's terms, in the plant's own units: the linear
+    # terms at the states' and inputs' scales (model/scales.py). They floor the scales
+    # below, so that an equilibrium where every term vanishes (the origin) is judged
+    # against what the terms are elsewhere, not against an absolute 1e-12.
+    xs, us = state_scales(plant), input_scales(plant)
+    Ax0, Bu0, _ = pf.jacobians(xg, ug)
+    Jm0 = meas_of(xg)[1]
+    typ_F = np.abs(Ax0) @ xs + np.abs(Bu0) @ us
+    if ns:
+        cj0 = ctrl.jacobians(s, mg, r0, ug)
+        typ_f = np.abs(cj0[1]) @ (np.abs(Jm0) @ xs) + np.abs(cj0[3]) @ us
+    else:
+        typ_f = np.zeros(0)
+
+    def _floor(size, typical):
+        """Per-equation scales: the size of the terms, never below 1e-12 of the largest
+        or of the equation's typical terms."""
+        typical = np.where(np.isfinite(typical), typical, 0.0)
+        return np.maximum(size, 1e-300 + 1e-12 * np.maximum(float(np.max(size, initial=0.0)),
+                                                            typical))
 
     # the whole loop: F(x, u(s, meas(x))) = 0, sdot(s, meas(x), r0, u) = 0 (ua = u)
     def residual(x, s):
@@ -203,12 +225,17 @@ def loop_equilibrium(design, which: str = "nominal", *, values: Mapping | None =
         u_terms = np.abs(C) @ np.abs(s) + np.abs(Dm) @ np.abs(mv) + np.abs(Dr) @ np.abs(r0)
         if np.all(np.isfinite(u_terms)) and np.all(np.isfinite(Bu)):
             size = size + np.abs(Bu) @ u_terms
-        scale = np.maximum(size, 1e-300 + 1e-12 * max(1.0, float(np.max(size, initial=0.0))))
-        return F, scale, f, u_applied, mv, Jm, pjac, cjac
+        scale = _floor(size, typ_F)
+        # the controller's rates against their own terms, in the units of its states
+        A, Bm, Br, Bua = cjac[:4]
+        fsize = (np.abs(A) @ np.abs(s) + np.abs(Bm) @ np.abs(mv) + np.abs(Br) @ np.abs(r0)
+                 + np.abs(Bua) @ np.abs(u_applied)) if ns else np.zeros(0)
+        fscale = _floor(fsize, typ_f) if np.all(np.isfinite(fsize)) else np.ones(ns)
+        return F, scale, f, u_applied, mv, Jm, pjac, cjac, fscale
 
     def merit(x, s):
-        F, scale, f = residual(x, s)[:3]
-        fs = np.abs(f) / (1.0 + np.abs(s)) if ns else np.zeros(0)
+        F, scale, f, *_, fscale = residual(x, s)
+        fs = np.abs(f) / fscale if ns else np.zeros(0)
         vals = np.concatenate([np.abs(F) / scale, fs])
         return float(np.max(vals)) if vals.size and np.all(np.isfinite(vals)) else (0.0 if not vals.size else math.inf)
 
@@ -216,14 +243,15 @@ def loop_equilibrium(design, which: str = "nominal", *, values: Mapping | None =
     for _ in range(iterations):
         if best <= 1e-11:
             break
-        F, scale, f, u, mv, Jm, (Ax, Bu, _), (A, Bm, _, Bua, C, Dm, _) = residual(x, s)
+        F, scale, f, u, mv, Jm, (Ax, Bu, _), (A, Bm, _, Bua, C, Dm, _), fscale = residual(x, s)
         # d/d(x, s) of [F; f] with u = u(s, meas(x)) and ua = u
         du_dx = Dm @ Jm
         du_ds = C
         top = np.hstack([Ax + Bu @ du_dx, Bu @ du_ds]) / scale[:, None]
-        bot = np.hstack([Bm @ Jm + Bua @ du_dx, A + Bua @ du_ds]) if ns else np.zeros((0, n))
+        bot = (np.hstack([Bm @ Jm + Bua @ du_dx, A + Bua @ du_ds]) / fscale[:, None] if ns
+               else np.zeros((0, n)))
         J = np.vstack([top, bot])
-        rhs = -np.concatenate([F / scale, f])
+        rhs = -np.concatenate([F / scale, f / fscale if ns else f])
         if not np.all(np.isfinite(J)) or not np.all(np.isfinite(rhs)):
             break
         step = np.linalg.lstsq(J, rhs, rcond=None)[0]
@@ -241,8 +269,7 @@ def loop_equilibrium(design, which: str = "nominal", *, values: Mapping | None =
     found = bool(best <= 1e-8)
     if found:
         # near the operating point: within the plant's own scale
-        xs = np.maximum(np.abs(x0), 1.0)
-        far = bool(np.any(np.abs(x - x0) > 10.0 * xs))
+        far = bool(np.any(np.abs(x - x0) > 10.0 * state_scales(plant)))
         note = ("frozen at t = 0; " if frozen else "") + (
             "equilibrium far from the operating point" if far else "closed-loop equilibrium")
     else:

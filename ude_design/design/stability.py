@@ -46,7 +46,7 @@ from scipy.optimize import linear_sum_assignment
 from ..errors import DesignError, require
 from ..model.analysis import UdeDesignWarning
 from . import structures
-from .discretize import METHODS, expm_small, numeric_pair
+from .discretize import METHODS, expm_scaled, numeric_pair
 from .equilibrium import ControllerFunctions, loop_equilibrium
 from .linear import (closed_loop, linear_controller, linear_controller_at, linear_plant,
                      linear_plant_at)
@@ -265,27 +265,85 @@ def discrete_closed_loop(ctrl, plant, T: float, method: str, delay_samples: int 
     return D
 
 
-def _rho(M: np.ndarray) -> float:
-    """Spectral radius; inf for a matrix that overflowed (a sample time far too large)."""
-    if not M.size:
-        return 0.0
-    if not np.all(np.isfinite(M)):
-        return float("inf")
-    return float(np.max(np.abs(np.linalg.eigvals(M))))
+def _loop_scaling(ctrl, plant, delay_samples: int = 0) -> np.ndarray:
+    """The diagonal change of units ``[x; s; held u]`` in which the sampled loop's
+    eigenvalues are computed: LAPACK's balancing of the continuous loop (powers of 2,
+    exact), the held controls scaled as the terms that make them. A loop in SI units
+    whose entries span 40 orders (a MEMS actuator) otherwise has sampled eigenvalues
+    near 1 computed to 1e-4 only, not to rounding."""
+    import scipy.linalg
+    Acl = closed_loop(ctrl, plant)
+    N = Acl.shape[0]
+    d = np.ones(N)
+    if N and np.all(np.isfinite(Acl)):
+        _, (d, _perm) = scipy.linalg.matrix_balance(Acl, permute=False, separate=True)
+    k = int(delay_samples)
+    if k > 0:
+        K = np.hstack([ctrl.Dm @ plant.M, ctrl.C])
+        du = np.abs(K) @ d if K.size else np.ones(plant.B.shape[1])
+        du = np.where((du > 0) & np.isfinite(du), du, 1.0)
+        d = np.concatenate([d, np.tile(du, k)])
+    return d
 
 
-def _max_stable_T(ctrl, plant, method: str, continuous_stable: bool) -> float:
+def sampled_eigvals(ctrl, plant, T: float, method: str, delay_samples: int = 0) -> np.ndarray:
+    """The eigenvalues of :func:`discrete_closed_loop`, computed in the units of
+    :func:`_loop_scaling` (a similarity: the same eigenvalues, to rounding)."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        D = discrete_closed_loop(ctrl, plant, T, method, delay_samples)
+    if not D.size:
+        return np.zeros(0, complex)
+    if not np.all(np.isfinite(D)):
+        return np.array([np.inf], complex)
+    d = _loop_scaling(ctrl, plant, delay_samples)
+    return np.linalg.eigvals(D * d[None, :] / d[:, None])
+
+
+def _sampled_rho(ctrl, plant, T: float, method: str, delay_samples: int = 0) -> float:
+    z = sampled_eigvals(ctrl, plant, T, method, delay_samples)
+    return float(np.max(np.abs(z))) if z.size else 0.0
+
+
+def loop_rates(ctrl, plant) -> tuple[float, float]:
+    """``(lowest, highest)`` nonzero rates of a loop (rad per time unit): the eigenvalue
+    magnitudes of the plant, the controller and the continuous loop closed with them.
+
+    The frequency grids and the sample-time searches span these, so they follow the
+    plant in any units and at any speed (a 1 us MEMS loop, a process in minutes).
+    """
+    mags = []
+    for M in ((plant.A,) if ctrl is None else (plant.A, ctrl.A, closed_loop(ctrl, plant))):
+        if M.size and np.all(np.isfinite(M)):
+            mags.extend(np.abs(np.linalg.eigvals(M)))
+    mags = np.array([v for v in mags if np.isfinite(v)])
+    top = float(mags.max()) if mags.size else 0.0
+    mags = mags[mags > 1e-9 * top] if top > 0 else mags[:0]
+    if not mags.size:
+        return 1.0, 1.0
+    return float(mags.min()), float(mags.max())
+
+
+def _per_decade(lo: float, hi: float, per: int) -> np.ndarray:
+    """A log grid from ``lo`` to ``hi`` with ``per`` points a decade."""
+    n = max(2, int(np.ceil(np.log10(hi / lo) * per)) + 1)
+    return np.logspace(np.log10(lo), np.log10(hi), n)
+
+
+def _max_stable_T(ctrl, plant, method: str, continuous_stable: bool, rates=None) -> float:
     """The largest stable sample time of ``method`` (``ctrl``: a controller, or a function
-    of ``T`` giving the controller at that sample time, for discrete-native structures)."""
+    of ``T`` giving the controller at that sample time, for discrete-native structures).
+
+    Searched from ``1e-4 / w_hi`` to ``1e4 / w_lo`` (``rates``, :func:`loop_rates`)."""
     if not continuous_stable:
         return 0.0
     at = ctrl if callable(ctrl) else (lambda T: ctrl)
-    grid = np.logspace(-7, 4, 221)
+    if rates is None:
+        rates = loop_rates(None if callable(ctrl) else ctrl, plant)
+    w_lo, w_hi = rates
+    grid = _per_decade(1e-4 / w_hi, 1e4 / w_lo, 20)
     last_ok = None
     for T in grid:
-        with np.errstate(over="ignore", invalid="ignore"):
-            D = discrete_closed_loop(at(T), plant, T, method)
-        if _rho(D) < 1.0 - 1e-12:
+        if _sampled_rho(at(T), plant, T, method) < 1.0 - 1e-12:
             last_ok = T
         else:
             break
@@ -296,17 +354,17 @@ def _max_stable_T(ctrl, plant, method: str, continuous_stable: bool) -> float:
     lo, hi = last_ok, T
     for _ in range(50):
         mid = np.sqrt(lo * hi)
-        if _rho(discrete_closed_loop(at(mid), plant, mid, method)) < 1.0 - 1e-12:
+        if _sampled_rho(at(mid), plant, mid, method) < 1.0 - 1e-12:
             lo = mid
         else:
             hi = mid
     return float(f"{lo:.6g}")
 
 
-def max_stable_text(max_T: dict) -> str:
+def max_stable_text(max_T: dict, time_unit: str = "s") -> str:
     """``"euler 0.007 s, tustin 0.01 s, ..."``; ``none`` for a method whose loop is
     unstable at every sample time (0 in ``max_T``: its continuous loop is unstable)."""
-    return ", ".join(f"{k} {v:.4g} s" if v > 0 else f"{k} none" for k, v in max_T.items())
+    return ", ".join(f"{k} {v:.4g} {time_unit}" if v > 0 else f"{k} none" for k, v in max_T.items())
 
 
 def series_125(lo: float = 1e-6, hi: float = 1.0) -> list:
@@ -371,12 +429,11 @@ def _matches(cont, disc, T) -> bool:
 
 def _recommended(ctrl, plant, cont_eigs, method) -> float | None:
     best = None
-    for T in series_125(1e-6, 1e4):
-        with np.errstate(over="ignore", invalid="ignore"):
-            D = discrete_closed_loop(ctrl, plant, T, method)
-        if _rho(D) >= 1:
+    w_lo, w_hi = loop_rates(ctrl, plant)
+    for T in series_125(1e-4 / w_hi, 10.0 / w_lo):
+        z = sampled_eigvals(ctrl, plant, T, method)
+        if not z.size or np.max(np.abs(z)) >= 1:
             continue
-        z = np.linalg.eigvals(D)
         if _matches(cont_eigs, z, T):
             best = T
     return best
@@ -435,7 +492,7 @@ def _sampled_parts(ctrl, plant, T: float, method: str):
     aug = np.zeros((n + nu, n + nu))
     aug[:n, :n] = plant.A * T
     aug[:n, n:] = plant.B * T
-    E = expm_small(aug)
+    E = expm_scaled(aug)
     Phi, Gam = E[:n, :n], E[:n, n:]
     ns = ctrl.A.shape[0]
     if ns:
@@ -477,9 +534,9 @@ def _freq_z(A, B, C, D, w, T) -> np.ndarray:
     return out
 
 
-def _sampled_crossings(Lj, T: float, points: int = 4000) -> tuple:
+def _sampled_crossings(Lj, T: float, points: int = 4000, w_lo: float = 1e-4) -> tuple:
     """``(rise dB, fall dB, phase margin deg, delay margin s)`` of a sampled loop ``Lj(z)``
-    from its response on ``z = e^(j w T)``, ``1e-4 <= w <= pi/T``: crossings of the unit
+    from its response on ``z = e^(j w T)``, ``w_lo <= w <= pi/T``: crossings of the unit
     circle (gain crossovers) and of the negative real axis (phase crossovers, the
     Nyquist frequency ``z = -1`` included) on a dense grid, refined by bisection.
     (python-control's margins miss a phase crossing at ``z = -1``.) inf: no crossing."""
@@ -488,21 +545,46 @@ def _sampled_crossings(Lj, T: float, points: int = 4000) -> tuple:
     def H(wk):
         return complex(_freq_z(A, B, C, D, [wk], T)[0, 0, 0])
     wn = np.pi / T
-    w = np.concatenate([np.logspace(-4, np.log10(wn), points)[:-1], [wn]])
+    w = np.concatenate([np.logspace(np.log10(min(w_lo, wn / 10)), np.log10(wn), points)[:-1], [wn]])
     Hs = _freq_z(A, B, C, D, w, T)[:, 0, 0]
+    return _crossings(H, w, Hs, ends=(_at_dc(A, B, C, D, 1.0), Hs[-1]))
 
-    def bisect(f, a, b):
-        fa = f(a)
-        for _ in range(60):
-            mid = 0.5 * (a + b)
-            fm = f(mid)
-            if (fm > 0) == (fa > 0):
-                a, fa = mid, fm
-            else:
-                b = mid
-            if b - a <= 1e-12 * b:
-                break
-        return 0.5 * (a + b)
+
+def _at_dc(A, B, C, D, z0: float):
+    """``C (z0 I - A)^-1 B + D`` (``z0 = 0``: continuous DC, ``1``: sampled DC), or None
+    when ``z0 I - A`` is singular (an integrator: no finite DC gain)."""
+    n = A.shape[0]
+    if not n:
+        return complex(D[0, 0])
+    M = z0 * np.eye(n) - A
+    if np.linalg.cond(M) > 1e12:
+        return None
+    return complex((C @ np.linalg.solve(M, B) + D)[0, 0])
+
+
+def _bisect(f, a, b):
+    fa = f(a)
+    for _ in range(60):
+        mid = 0.5 * (a + b)
+        fm = f(mid)
+        if (fm > 0) == (fa > 0):
+            a, fa = mid, fm
+        else:
+            b = mid
+        if b - a <= 1e-12 * b:
+            break
+    return 0.5 * (a + b)
+
+
+def _crossings(H, w, Hs, *, ends=()) -> tuple:
+    """``(rise dB, fall dB, phase margin deg, delay margin s)`` of a loop with frequency
+    response ``H(w)`` (``Hs`` on the grid ``w``): gain crossovers where ``|H|`` crosses 1,
+    phase crossovers where ``Im H`` changes sign with ``Re H < 0``, each refined by
+    bisection to 1e-12 relative, and the ends of the axis (``ends``: the response at DC
+    and at infinity, or at the Nyquist frequency), which are phase crossings when real
+    and negative. From the state space, never from an expanded polynomial (which
+    overflows for large loops)."""
+    bisect = _bisect
     gains, pms, delays = [], [], []
     mag = np.abs(Hs) - 1.0
     for k in range(len(w) - 1):
@@ -519,9 +601,10 @@ def _sampled_crossings(Lj, T: float, points: int = 4000) -> tuple:
             h = H(wp)
             if h.real < 0:
                 gains.append(1.0 / abs(h))
-    h_end = Hs[-1]
-    if h_end.real < 0 and abs(h_end.imag) <= 1e-9 * max(abs(h_end), 1e-300):
-        gains.append(1.0 / abs(h_end))
+    for h_end in ends:
+        if h_end is not None and np.isfinite(h_end) and h_end.real < 0 \
+                and abs(h_end.imag) <= 1e-9 * max(abs(h_end), 1e-300):
+            gains.append(1.0 / abs(h_end))
     gains = [g for g in gains if np.isfinite(g) and g > 0 and 1.0 / g >= NEGLIGIBLE_LOOP_GAIN]
     rise = min((g for g in gains if g > 1.0), default=np.inf)
     fall = max((g for g in gains if g < 1.0), default=0.0)
@@ -535,11 +618,12 @@ def _margins_sampled(ctrl, plant, T: float, method: str) -> dict:
     """The margins of :func:`_margins` on the sampled loop (discrete-native structures):
     ``L_j(e^(j w T))`` for ``0 < w <= pi/T``; the delay margin in seconds."""
     nu = plant.B.shape[1]
-    w = np.logspace(-3, np.log10(np.pi / T), 2000)
+    w_lo = loop_rates(ctrl, plant)[0] / 1e3
+    w = np.logspace(np.log10(min(w_lo, np.pi / T / 10)), np.log10(np.pi / T), 2000)
     gm_db, gr_db, pm, dm, ms, mt = [], [], [], [], [], []
     for j in range(nu):
         Lj = discrete_loop_at_input(ctrl, plant, T, method, j)
-        rise, fall, pmj, dmj = _sampled_crossings(Lj, T)
+        rise, fall, pmj, dmj = _sampled_crossings(Lj, T, w_lo=w_lo)
         gm_db.append(rise)
         gr_db.append(fall)
         pm.append(pmj)
@@ -573,48 +657,29 @@ def s_plane(z_vals, T: float) -> tuple:
 NEGLIGIBLE_LOOP_GAIN = 1e-9
 
 
-def _gain_margins(Lj) -> tuple[float, float]:
-    """(rise, fall) gain margins in dB at ``Lj``'s phase crossings (inf: none).
-
-    Rise: the smallest factor k > 1 on the loop gain that puts a crossing on -1;
-    fall: the largest k < 1 (reported as ``-20 log10 k``).
-    """
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        gm_all, _, _, wpc_all, _, _ = control.stability_margins(Lj, returnall=True)
-    gms = [float(g) for g in np.atleast_1d(gm_all) if np.isfinite(g) and g > 0]
-    gms = [g for g in gms if 1.0 / g >= NEGLIGIBLE_LOOP_GAIN]
-    rise = min((g for g in gms if g > 1.0), default=np.inf)
-    fall = max((g for g in gms if g < 1.0), default=0.0)
-    rise_db = 20 * np.log10(rise) if np.isfinite(rise) else np.inf
-    fall_db = -20 * np.log10(fall) if fall > 0 else np.inf
-    return float(rise_db), float(fall_db)
-
-
 def _margins(ctrl, plant) -> dict:
+    """Gain, phase and delay margins, peak |S| and |T| and the noise gain of the continuous
+    loop, from its state space on a grid spanning the loop's rates (:func:`loop_rates`,
+    three decades beyond each end), crossings refined by bisection."""
     nu = plant.B.shape[1]
-    w = np.logspace(-3, 6, 2000)
+    w_lo, w_hi = loop_rates(ctrl, plant)
+    w = np.logspace(np.log10(w_lo / 1e3), np.log10(w_hi * 1e3), 3000)
     gm_db, gr_db, pm, dm, ms, mt = [], [], [], [], [], []
     for j in range(nu):
         Lj = loop_at_input(ctrl, plant, j)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            _, pm_all, _, _, wgc_all, _ = control.stability_margins(Lj, returnall=True)
-        rise, fall = _gain_margins(Lj)
+        A, B, C, D = Lj.A, Lj.B, Lj.C, Lj.D
+
+        def H(wk, A=A, B=B, C=C, D=D):
+            return complex(_freq(A, B, C, D, [wk])[0, 0, 0])
+        Hs = _freq(A, B, C, D, w)[:, 0, 0]
+        rise, fall, pmj, dmj = _crossings(H, w, Hs, ends=(_at_dc(A, B, C, D, 0.0),
+                                                          complex(D[0, 0]) if D.size else None))
         gm_db.append(rise)
         gr_db.append(fall)
-        pms = [float(v) for v in np.atleast_1d(pm_all) if np.isfinite(v)]
-        pm.append(min(pms, key=abs) if pms else float("inf"))
-        # delay margin: the smallest delay that rotates some gain crossover onto -1,
-        # i.e. min over crossovers of (PM mod 360 deg)/w_c; a negative PM (stable loop
-        # around an unstable plant) needs 360 deg + PM of lag, never a negative delay
-        delays = [float(np.deg2rad(np.remainder(p, 360.0)) / wc)
-                  for p, wc in zip(np.atleast_1d(pm_all), np.atleast_1d(wgc_all))
-                  if np.isfinite(p) and np.isfinite(wc) and wc > 0]
-        dm.append(min(delays) if delays else float("inf"))
-        H = _freq(Lj.A, Lj.B, Lj.C, Lj.D, w)[:, 0, 0]
-        ms.append(float(np.max(np.abs(1.0 / (1.0 + H)))))
-        mt.append(float(np.max(np.abs(H / (1.0 + H)))))
+        pm.append(pmj)
+        dm.append(dmj)
+        ms.append(float(np.max(np.abs(1.0 / (1.0 + Hs)))))
+        mt.append(float(np.max(np.abs(Hs / (1.0 + Hs)))))
     N = noise_to_u(ctrl, plant)
     Hn = _freq(N.A, N.B, N.C, N.D, w)
     noise = max(float(np.linalg.svd(h, compute_uv=False)[0]) for h in Hn)
@@ -635,7 +700,10 @@ def _is_stable(vals, discrete: bool) -> bool | None:
         return True
     if discrete:
         return bool(max(abs(z) for z in vals) < 1 - 1e-12)
-    return bool(max(z.real for z in vals) < -1e-9)
+    # relative to the loop's own rates (any units of time): a pole at -1e-10 of the
+    # fastest one cannot be told from 0 by the eigenvalue solver
+    scale = max(abs(z) for z in vals)
+    return bool(max(z.real for z in vals) < -1e-10 * scale) if scale > 0 else False
 
 
 def _loop_sets(design, point, ctrl_fns, *, values=None, input_scale=1.0, delay_samples=0):
@@ -645,8 +713,8 @@ def _loop_sets(design, point, ctrl_fns, *, values=None, input_scale=1.0, delay_s
     plant = linear_plant_at(design, point, values=values, input_scale=input_scale)
     cont = None if structures.of(design).discrete_native else \
         _sorted(np.linalg.eigvals(closed_loop(ctrl, plant)))
-    D = discrete_closed_loop(ctrl, plant, design.sample_time, design.discretization, delay_samples)
-    disc = _sorted(np.linalg.eigvals(D)) if D.size else ()
+    disc = _sorted(sampled_eigvals(ctrl, plant, design.sample_time, design.discretization,
+                                   delay_samples))
     return ctrl, plant, cont, disc
 
 
@@ -819,7 +887,7 @@ def analyze_stability(design) -> Stability:
     e_impl = None if native else _sorted(np.linalg.eigvals(Acl))
     T = design.sample_time
     D = discrete_closed_loop(ctrl0, p_ude, T, design.discretization)
-    e_disc = _sorted(np.linalg.eigvals(D))
+    e_disc = _sorted(sampled_eigvals(ctrl0, p_ude, T, design.discretization))
 
     fns = ControllerFunctions(design)
     nom_point = loop_equilibrium(design, "nominal", ctrl=fns)
@@ -846,7 +914,8 @@ def analyze_stability(design) -> Stability:
     if native:
         at_T = (lambda Ts: struct.linear_controller_at(design, Ts))
         max_T = {design.discretization: _max_stable_T(at_T, p_nom, design.discretization,
-                                                      bool(stable["discrete_nominal_plant"]))}
+                                                      bool(stable["discrete_nominal_plant"]),
+                                                      rates=loop_rates(ctrl_nom, p_nom))}
         rec = None
         notes.append("recommended sample time: not defined (no continuous-time loop to match); "
                      f"the largest stable sample time of the sampled loop is {max_T[design.discretization]:.4g} s")
@@ -939,7 +1008,7 @@ def input_gain_interval(ctrl, plant, T: float, method: str, *, hi: float = 10.0,
     from dataclasses import replace as _replace
 
     def ok(k):
-        return _rho(discrete_closed_loop(ctrl, _replace(plant, B=plant.B * k), T, method)) < 1.0 - 1e-12
+        return _sampled_rho(ctrl, _replace(plant, B=plant.B * k), T, method) < 1.0 - 1e-12
     ks = np.linspace(hi / points, hi, points)
     flags = [ok(k) for k in ks]
 

@@ -60,7 +60,7 @@ import multiprocessing
 import re
 import warnings
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import casadi as ca
 import numpy as np
@@ -71,6 +71,7 @@ from .bridge import to_casadi
 from ..errors import AnalysisError, RelativeDegreeError, require
 from .equilibrium import EQUILIBRIUM_TOL, PlantFunctions, output_equilibrium
 from .plant import TIME, Plant
+from .scales import state_scales
 from .program import Program, Tape, expr_text
 
 __all__ = [
@@ -342,7 +343,9 @@ class _Numeric:
     def random_points(self, count: int) -> np.ndarray:
         rng = np.random.default_rng(_RNG_SEED)
         x0 = np.array([float(v) for v in self.plant.operating_point])
-        scale = np.maximum(1.0, np.abs(x0))
+        # within the states' own scales (model/scales.py), not a unit box: a charge of
+        # 3e-13 C is sampled over +-2e-13 C, not +-0.7 C
+        scale = state_scales(self.plant)
         return x0 + rng.uniform(-0.7, 0.7, size=(count, self.plant.n)) * scale
 
 
@@ -351,25 +354,47 @@ def _exact_zero(expr: sp.Expr) -> bool:
     return expr == 0 or (expr.is_Number and not expr)
 
 
-#: A Lie derivative whose values near the operating point all stay below this is zero.
+#: A Lie derivative ``L_g h = sum_i dh/dx_i g_i`` whose value near the operating point
+#: stays below this share of the size of its own terms, ``sum_i |dh/dx_i| |g_i|``, is a
+#: cancellation to rounding, i.e. zero: relative, so that it holds in any units.
 ZERO_THRESHOLD = 1e-10
 
 
+def _term_size(h, gdir: Mapping, tape: Tape, nominal_subs: dict, num: _Numeric):
+    """``x -> sum_i |dh/dx_i| |g_i(x)|``: the size of the terms of ``L_g h``."""
+    xs = [x for x in num.plant.states if x in gdir]
+    prog = tape.program([h] + [gdir[x] for x in xs]).xreplace(nominal_subs)
+    col = num.sx(prog)
+    grad = ca.jacobian(col[0], num.x)
+    idx = {x: i for i, x in enumerate(num.plant.states)}
+    size = sum((ca.fabs(grad[idx[x]]) * ca.fabs(col[1 + k]) for k, x in enumerate(xs)), ca.SX(0))
+    return ca.Function("size", [num.x, num.u, num.t], [size])
+
+
 def _vanishes(expr: sp.Expr, tape: Tape, nominal_subs: dict, num: _Numeric,
-              notes: list, what: str) -> bool:
-    """Decide whether ``expr`` (a tape expression) is identically zero."""
+              notes: list, what: str, terms=None) -> bool:
+    """Decide whether ``expr`` (a tape expression) is identically zero.
+
+    ``terms = (h, gdir)`` when ``expr`` is ``L_g h``: its values are then judged against
+    the size of its terms (:data:`ZERO_THRESHOLD`); otherwise against an absolute
+    :data:`ZERO_THRESHOLD`."""
     if expr == 0:
         return True
     prog = tape.program([expr]).xreplace(nominal_subs)
     if _exact_zero(prog.results[0]):
         return True
     fn = num.function(prog)
-    values = []
+    size_fn = _term_size(*terms, tape, nominal_subs, num) if terms is not None else None
+    values, ratios = [], []
     for x in num.random_points(6):
         v = float(np.array(fn(x, np.zeros(num.plant.m), 0.0)).ravel()[0])
         if math.isfinite(v):
             values.append(abs(v))
-    if any(v > ZERO_THRESHOLD for v in values):
+            if size_fn is not None:
+                size = float(np.array(size_fn(x, np.zeros(num.plant.m), 0.0)).ravel()[0])
+                ratios.append(abs(v) / size if size > 0 and math.isfinite(size) else
+                              (0.0 if v == 0 else math.inf))
+    if any(r > ZERO_THRESHOLD for r in (ratios if size_fn is not None else values)):
         return False
     if not values:
         raise AnalysisError(f"{what} could not be evaluated near the operating point (domain errors)")
@@ -380,7 +405,8 @@ def _vanishes(expr: sp.Expr, tape: Tape, nominal_subs: dict, num: _Numeric,
     largest = max(values)
     if largest > 0:
         notes.append(f"{what} is at most {largest:.3g} at {len(values)} random points, below the "
-                     f"{ZERO_THRESHOLD:g} taken as zero, and is taken as identically zero")
+                     f"{ZERO_THRESHOLD:g}" + (" of the size of its terms" if ratios else "")
+                     + " taken as zero, and is taken as identically zero")
     else:
         notes.append(f"{what} vanished at {len(values)} random points and is taken as identically zero")
     return True
@@ -626,7 +652,7 @@ def _lie_pass(plant: Plant, which: str, prefix: str, lams=None, *, with_time: bo
             if lams is None:
                 nonzero = [
                     not _vanishes(e, tape, nominal_subs, num, notes,
-                                  f"L_g{j + 1} L_f^{k} c{i + 1}")
+                                  f"L_g{j + 1} L_f^{k} c{i + 1}", terms=(h, gdirs[j]))
                     for j, e in enumerate(lg)
                 ]
                 hit = any(nonzero)
@@ -736,11 +762,11 @@ def analyze(plant: Plant, *, known_linear="jacobian", b0="nominal") -> Analysis:
         tape_c, chains_c, g_c, subs_c = check
         for i, (ch, lam) in enumerate(zip(chains_c, lams)):
             for k in range(lam - 1):
-                lg = [tape_c.tangent(ch[k], {x: tape_c.intern(row[j]) for x, row in
-                                             zip(plant.states, g_c) if row[j] != 0},
-                                     ("g", j)) for j in range(m)]
-                if not all(_vanishes(e, tape_c, subs_c, num, notes, f"real plant L_g L_f^{k} c{i + 1}")
-                           for e in lg):
+                gd = [{x: tape_c.intern(row[j]) for x, row in zip(plant.states, g_c) if row[j] != 0}
+                      for j in range(m)]
+                lg = [tape_c.tangent(ch[k], gd[j], ("g", j)) for j in range(m)]
+                if not all(_vanishes(e, tape_c, subs_c, num, notes, f"real plant L_g L_f^{k} c{i + 1}",
+                                     terms=(ch[k], gd[j])) for j, e in enumerate(lg)):
                     warn_list.append(
                         f"the real plant's output {plant.output_names[i]!r} has a lower relative "
                         f"degree than the nominal model ({k + 1} < {lam}): d then depends on u "

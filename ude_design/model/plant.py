@@ -33,11 +33,13 @@ import sympy as sp
 from ..errors import NotAffineError, PlantError
 from ..inert import check_label
 
-__all__ = ["Plant", "make_plant", "TIME", "RESERVED_NAMES", "NAME_PATTERN", "NAME_MAX_LENGTH",
+__all__ = ["Plant", "make_plant", "TIME", "TIME_UNITS", "RESERVED_NAMES", "NAME_PATTERN", "NAME_MAX_LENGTH",
            "SYMBOL_MAX_LENGTH", "C_RESERVED_NAMES", "check_plant_name", "to_number_expr"]
 
 #: The time symbol ``t`` shared by every plant.
 TIME = sp.Symbol("t", real=True)
+#: The units ``t`` may be written in (``[plant].time_unit``; a label).
+TIME_UNITS = ("s", "ms", "us", "min", "h")
 
 #: A plant name becomes a C prefix and a folder name (matched whole: ``fullmatch``).
 NAME_PATTERN = re.compile(r"[a-z][a-z0-9_]*")
@@ -252,6 +254,12 @@ class Plant:
         ``x0`` and ``u0`` (zeros by default).
     units, descriptions : tuple of (str, str)
         Optional text per symbol name, for reports and C headers.
+    scales : tuple of (str, float)
+        Optional typical magnitudes of states, inputs and outputs, by name
+        (``[plant.scales]``): the numerics measure "zero" and "equal" against them
+        (:mod:`ude_design.model.scales`).
+    time_unit : {"s", "ms", "us", "min", "h"}
+        The unit of ``t`` the model is written in; a label (default ``"s"``).
     f, g : tuple
         The split of ``F`` with symbolic parameters: ``f`` has n entries, ``g``
         is n rows of m entries.
@@ -270,6 +278,8 @@ class Plant:
     operating_input: tuple
     units: tuple = ()
     descriptions: tuple = ()
+    scales: tuple = ()
+    time_unit: str = "s"
     f: tuple = field(init=False, repr=False, compare=False)
     g: tuple = field(init=False, repr=False, compare=False)
 
@@ -355,6 +365,18 @@ class Plant:
             _check_symbols(v, {TIME}, f"true value of {p.name!r}", self)
         self._check_finite_with_values()
         known = set(seen) | set(self.output_names)
+        if self.time_unit not in TIME_UNITS:
+            raise PlantError(f"time_unit {self.time_unit!r} is not one of {', '.join(TIME_UNITS)}")
+        scaled = {str(x) for x in (*self.states, *self.inputs)} | set(self.output_names)
+        for entry in self.scales:
+            if not (isinstance(entry, tuple) and len(entry) == 2):
+                raise PlantError(f"Plant.scales entries must be (name, number) pairs, got {entry!r}")
+            key, v = entry
+            if key not in scaled:
+                raise PlantError(f"scales entry {key!r} names no state, input or output "
+                                 f"(valid: {', '.join(sorted(scaled))})")
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise PlantError(f"scales entry {key!r} must be a positive finite number, got {v!r}")
         for table, entries in (("units", self.units), ("descriptions", self.descriptions)):
             for key, text in entries:
                 if key not in known:
@@ -514,6 +536,8 @@ def make_plant(
     units: Mapping | None = None,
     descriptions: Mapping | None = None,
     output_names: Sequence[str] | None = None,
+    scales: Mapping | None = None,
+    time_unit: str = "s",
     parse=None,
 ) -> Plant:
     """Make a validated :class:`Plant` from names, expressions and numbers.
@@ -542,6 +566,10 @@ def make_plant(
         ``{name: text}`` for states, inputs, outputs and parameters.
     output_names : sequence of str, optional
         Defaults to the state's name for outputs that are a state, else ``y1``, ``y2``...
+    scales : mapping, optional
+        ``{name: typical magnitude}`` for states, inputs and outputs (positive numbers).
+    time_unit : {"s", "ms", "us", "min", "h"}, default "s"
+        The unit of ``t`` (and of every time and rate of the design); a label.
     parse : callable, optional
         ``parse(text, what, symbols)``; defaults to
         :func:`ude_design.expressions.parse_expression`.
@@ -583,6 +611,7 @@ def make_plant(
         operating_input, "operating_input", "{input: number}")
     units = _mapping(units, "units", "{name: text}")
     descriptions = _mapping(descriptions, "descriptions", "{name: text}")
+    scales = _mapping(scales, "scales", "{name: positive number}")
     xs = _names(states, "state")
     us = _names(inputs, "input")
     ps = _names(nominal.keys(), "parameter")
@@ -656,6 +685,8 @@ def make_plant(
         operating_input=opu,
         units=tuple((str(k), v) for k, v in (units or {}).items()),
         descriptions=tuple((str(k), v) for k, v in (descriptions or {}).items()),
+        scales=tuple((str(k), v) for k, v in (scales or {}).items()),
+        time_unit=time_unit,
     )
 
 

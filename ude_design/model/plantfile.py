@@ -32,7 +32,7 @@ BUILTIN_PLANTS = {"wing-rock": "wing_rock.toml", "wing_rock": "wing_rock.toml",
 
 _TOP_KEYS = {"name", "description", "plant", "design", "simulation", "verify", "robustness"}
 _PLANT_KEYS = {"states", "inputs", "outputs", "output_names", "operating_point", "operating_input",
-               "units", "descriptions", "dynamics", "nominal", "true"}
+               "units", "descriptions", "dynamics", "nominal", "true", "scales", "time_unit"}
 _REQUIRED_PLANT_KEYS = ("states", "inputs", "outputs", "dynamics")
 
 
@@ -89,6 +89,23 @@ def _string_list(doc: Mapping, key: str) -> list:
     value = doc.get(key)
     if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
         raise PlantFileError(f"plant.{key} must be a non-empty list of strings")
+    return value
+
+
+def _num_map(table: Mapping, where: str) -> dict:
+    out = {}
+    for k, v in table.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0 or v == float("inf"):
+            raise PlantFileError(f"{where}.{k} must be a positive number (a typical magnitude "
+                                 f"of {k}), got {v!r}")
+        out[k] = float(v)
+    return out
+
+
+def _time_unit(value) -> str:
+    from .plant import TIME_UNITS
+    if value not in TIME_UNITS:
+        raise PlantFileError(f"plant.time_unit must be one of {', '.join(TIME_UNITS)}, got {value!r}")
     return value
 
 
@@ -163,6 +180,8 @@ def _parse(doc: Mapping, source: str) -> PlantFile:
         units=_str_map(_table(plant_t, "units", "plant."), "plant.units"),
         descriptions=_str_map(_table(plant_t, "descriptions", "plant."), "plant.descriptions"),
         output_names=output_names,
+        scales=_num_map(_table(plant_t, "scales", "plant."), "plant.scales"),
+        time_unit=_time_unit(plant_t.get("time_unit", "s")),
     )
     return PlantFile(
         plant=plant,

@@ -33,7 +33,7 @@ import numpy as np
 from matplotlib.lines import Line2D
 from scipy.optimize import linear_sum_assignment
 
-from ..design.stability import discrete_closed_loop
+from ..design.stability import sampled_eigvals
 from .eigensets import REQUESTED, SetStyle, eigenvalue_sets, min_damping
 from .style import WIDTH_IN, figure_style, new_figure, save_figure
 
@@ -318,7 +318,7 @@ def sample_time_paths(stability, method: str, T_from: float, T_to: float, steps:
     Ts = np.geomspace(T_from, T_to, steps) if T_to != T_from else np.array([T_from])
     Z = []
     for T in Ts:
-        z = np.linalg.eigvals(discrete_closed_loop(at(float(T)), plant, float(T), method))
+        z = sampled_eigvals(at(float(T)), plant, float(T), method)
         Z.append(z if not Z else _track(Z[-1], z))
     return Ts, np.array(Z)
 

@@ -53,15 +53,16 @@ def fmt_eigs(vals, z_plane: bool = False) -> str:
 
 def design_text(d: Design, st: Stability) -> str:
     g = d.gains_dict()
+    tu = d.plant.time_unit          # [plant].time_unit: every time and rate in it
     lines = [
-        f"design of {d.name}: {d.structure} ({d.realisation} UDE), T = {d.sample_time:g} s, "
+        f"design of {d.name}: {d.structure} ({d.realisation} UDE), T = {d.sample_time:g} {tu}, "
         f"{d.discretization}",
         f"  relative degree {list(d.analysis.relative_degree)}",
         f"  a_bar = {g['a_bar']}, b0 = {g['b0']}",
         f"  outer gains m = {g['m']}  (poles {[fmt_eigs(p) for p in d.outer_achieved]})",
     ]
     lines += structures.of(d).text_lines(d, g, fmt_eigs)
-    lines.append("eigenvalues (rad/s; sampled sets in the z-plane; * = the verdict rests on it):")
+    lines.append(f"eigenvalues (rad/{tu}; sampled sets in the z-plane; * = the verdict rests on it):")
     width = max(len(v) for v in SET_LABELS.values()) + 2
     tp = st.true_plant_point
     for key, label in SET_LABELS.items():
@@ -71,7 +72,7 @@ def design_text(d: Design, st: Stability) -> str:
         if "true_plant" in key and tp is not None and tp.frozen:
             extra = " (frozen at t = 0)"
         if key.startswith("discrete"):
-            extra += f" (T = {d.sample_time:g} s)"
+            extra += f" (T = {d.sample_time:g} {tu})"
         if vals is None:
             lines.append(f" {mark} {(label + extra):<{width + 24}} (not defined: "
                          f"{st.not_defined.get(key, 'not computed')})")
@@ -80,9 +81,9 @@ def design_text(d: Design, st: Stability) -> str:
                      f"  [{'stable' if st.stable[key] else 'UNSTABLE'}]")
     sampled = " (sampled)" if st.matrices.get("sampled_only") else ""
     lines += [
-        "largest stable sample time (nominal plant): " + max_stable_text(st.max_stable_sample_time),
+        "largest stable sample time (nominal plant): " + max_stable_text(st.max_stable_sample_time, tu),
         "recommended sample time: "
-        + (f"{st.recommended_sample_time:g} s" if st.recommended_sample_time else "none found"),
+        + (f"{st.recommended_sample_time:g} {tu}" if st.recommended_sample_time else "none found"),
     ]
     mg = st.margins
 
@@ -90,7 +91,7 @@ def design_text(d: Design, st: Stability) -> str:
         return "inf" if v is None else f"{v:.4g}{unit}"
     lines.append(f"margins at the plant input (nominal plant{sampled}): gain {num(mg['gain_db'], ' dB')} "
                  f"(reduction {num(mg.get('gain_reduction_db'), ' dB')}), phase "
-                 f"{num(mg['phase_deg'], ' deg')}, delay {num(mg['delay_s'], ' s')}; "
+                 f"{num(mg['phase_deg'], ' deg')}, delay {num(mg['delay_s'], ' ' + tu)}; "
                  f"peak |S| {mg['peak_sensitivity']:.4g}, peak |T| "
                  f"{mg['peak_complementary_sensitivity']:.4g}, noise gain {mg['noise_gain']:.4g}")
     for c in st.checks:

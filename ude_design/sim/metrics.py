@@ -6,8 +6,9 @@
   the window is reported with the number;
 * ``rms_error``: over the whole run;
 * ``peak_abs_u``;
-* ``rms_d_error``: ``RMS(d - d_hat)`` over ``t >= 0.5 s`` (None for a structure
-  without an estimator, ``iol``);
+* ``rms_d_error``: ``RMS(d - d_hat)`` over the samples after ``transient`` (the
+  window of ``max_abs_error_after_transient`` without the reference steps; None for a
+  structure without an estimator, ``iol``, or an empty window);
 * ``verdict``:
   ``unstable`` when the run blew up (non-finite, or a state beyond 1e6) or the
   error envelope of the last quarter exceeds twice that of the third quarter
@@ -15,7 +16,7 @@
   most 2 % of the scale; ``bounded`` otherwise. The scale (``error_scale``) is
   ``max(max |r|, |y(0) - r(0)|, 1e-6)``.
 
-All values are in the plant's own units (SI, radians).
+All values are in the plant's own units.
 """
 
 from __future__ import annotations
@@ -57,7 +58,7 @@ def case_metrics(res, case_name: str, plant_name: str, *, output_units=None) -> 
         verdict = "converged"
     else:
         verdict = "bounded"
-    dmask = t >= 0.5
+    dmask = t >= sc.transient
     rms_d = None
     if structures.get(res.structure).estimates_d and np.any(dmask):
         dd = res.d[:n][dmask] - res.d_hat[:n][dmask]

@@ -215,7 +215,7 @@ def _build(t: Mapping, plant, name: str, title: str, overrides: dict) -> Scenari
     x0 = [float(v) for v in plant.operating_point]
     names = [str(s) for s in plant.states]
     if "initial_state" not in t:
-        x0[0] += default_perturbation(x0[0])   # a small initial disturbance of the first state
+        x0[0] += default_perturbation(plant)   # a small initial disturbance of the first state
     init = t.get("initial_state", {})
     if not isinstance(init, Mapping) or set(init) - set(names):
         raise SimulationError(f"{where}.initial_state must map state names {names} to numbers, got {init!r}")
@@ -260,11 +260,13 @@ def _build(t: Mapping, plant, name: str, title: str, overrides: dict) -> Scenari
                     quantization=quant, seed=seed, overrides=overrides, expect=expect)
 
 
-def default_perturbation(x0: float) -> float:
-    """The default initial disturbance of the first state: 10 % of its operating value,
-    or 0.1 (in its units) when that is 0. A fixed 0.1 would send a ball levitated at 1 cm
-    to 11 cm."""
-    return 0.1 * abs(x0) if x0 != 0 else 0.1
+def default_perturbation(plant) -> float:
+    """The default initial disturbance of the first state: 10 % of its scale
+    (:func:`ude_design.model.scales.state_scales`: its ``[plant.scales]`` entry, else
+    ``|x0|``, else a scale carried over from the other states, else 1). A fixed 0.1
+    would send a ball levitated at 1 cm to 11 cm, and a MEMS plate at 0.5 um to 0.1 m."""
+    from ..model.scales import state_scales
+    return 0.1 * float(state_scales(plant)[0])
 
 
 def _overrides(case: Mapping, where: str) -> dict:

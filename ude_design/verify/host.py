@@ -43,7 +43,8 @@ The ``[verify]`` table of a plant file sets the sampling box (defaults)::
     dhat_range = 10.0    # controller states that hold d_hat
     ref_range = 1.0      # reference entries
     u_range = 5.0        # u_applied for update
-    duration = 2.0       # closed loop (s)
+    closed_loop_samples = 5000   # closed loop: this many samples (duration = samples x T)
+    # duration = 2.0     # closed loop (s); when given, it replaces closed_loop_samples
     substeps = 4         # RK4 steps per sample
     initial_state = { phi = 0.1 }   # default: [simulation]'s initial state
 """
@@ -75,7 +76,7 @@ LOOP_BOUND = {"double": 1e-9, "float": 1e-3}
 #: The host float replay passes within this multiple of the PIL bounds.
 REPLAY_MARGIN = 1.0
 _KEYS = {"samples", "seed", "meas_range", "state_range", "dhat_range", "ref_range", "u_range",
-         "duration", "substeps", "initial_state"}
+         "duration", "substeps", "initial_state", "closed_loop_samples"}
 
 
 @dataclass(frozen=True)
@@ -87,8 +88,9 @@ class VerifySettings:
     dhat_range: float = 10.0
     ref_range: float = 1.0
     u_range: float = 5.0
-    duration: float = 2.0
+    duration: float | None = None
     substeps: int = 4
+    closed_loop_samples: int = 5000
     initial_state: tuple = ()
 
     @staticmethod
@@ -109,7 +111,7 @@ class VerifySettings:
         if bad:
             raise VerificationError(f"[verify]: unknown key(s) {sorted(bad)}; valid: {sorted(_KEYS)}")
         kw = {}
-        for k in ("samples", "seed", "substeps"):
+        for k in ("samples", "seed", "substeps", "closed_loop_samples"):
             if k in t:
                 v = t[k]
                 if isinstance(v, bool) or not isinstance(v, int) or v < (0 if k == "seed" else 1):
@@ -135,7 +137,7 @@ class VerifySettings:
             x0 = [float(v) for v in simulation_initial_state]
         else:
             from ..sim.scenario import default_perturbation
-            x0[0] += default_perturbation(x0[0])
+            x0[0] += default_perturbation(plant)
         kw["initial_state"] = tuple(x0)
         return VerifySettings(**kw)
 
@@ -454,13 +456,18 @@ def closed_loop(design, ctl, settings: VerifySettings | None = None, *, stable: 
     settings = settings or VerifySettings.from_table({}, design.plant)
     precision = ctl.manifest["precision"]
     bound = LOOP_BOUND[precision]
+    T = design.sample_time
+    if settings.duration is None:
+        N = check_sample_count(settings.closed_loop_samples * T, T, "[verify].closed_loop_samples",
+                               VerificationError)
+    else:
+        N = check_sample_count(settings.duration, T, "[verify].duration", VerificationError)
+    duration = N * T
     if not stable:
-        return ClosedLoopResult(0.0, 0.0, 0.0, settings.duration, bound, ran=False,
+        return ClosedLoopResult(0.0, 0.0, 0.0, duration, bound, ran=False,
                                 note="the design's sampled loop is unstable; no closed-loop comparison")
     plant = PlantModel(design, "true")
     ref = ReferenceController(design)
-    T = design.sample_time
-    N = check_sample_count(settings.duration, T, "[verify].duration", VerificationError)
     x0 = np.array(settings.initial_state, float)
     r = np.array(operating_reference(design))
     runs, diverged = _closed_loop_runs(design, ctl, plant, ref, x0, r, N, settings.substeps)
@@ -471,7 +478,7 @@ def closed_loop(design, ctl, settings: VerifySettings | None = None, *, stable: 
         # disturbed instead, the rule of [simulation]'s default initial state
         from ..sim.scenario import default_perturbation
         x1 = np.array([float(v) for v in design.plant.operating_point], float)
-        x1[0] += default_perturbation(x1[0])
+        x1[0] += default_perturbation(design.plant)
         runs, diverged = _closed_loop_runs(design, ctl, plant, ref, x1, r, N, settings.substeps)
         note = ("[verify].initial_state is an equilibrium the loop stays at (u constant): run "
                 "from the operating point with the first state disturbed (as [simulation]'s "
@@ -480,7 +487,7 @@ def closed_loop(design, ctl, settings: VerifySettings | None = None, *, stable: 
     bound_abs, _ = pil_bounds(design, Ur, Dr, rel=bound, precision=precision)
     return ClosedLoopResult(
         max_abs_u_diff=float(np.max(np.abs(Uc - Ur))), max_abs_y_diff=float(np.max(np.abs(Yc - Yr))),
-        max_abs_u=float(np.max(np.abs(Ur))), duration=settings.duration, bound=bound,
+        max_abs_u=float(np.max(np.abs(Ur))), duration=duration, bound=bound,
         bound_abs=bound_abs, diverged=diverged,
         note="the closed loop diverged: a comparison on a diverged trajectory is not a pass"
         if diverged else note)

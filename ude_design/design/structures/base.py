@@ -360,8 +360,9 @@ def _mode_radius(a_bar) -> float:
 
 def default_bandwidth(req: EstimatorRequest) -> float:
     """The default estimator bandwidth ``w_o``: five times the faster of the fastest
-    outer-loop pole and the plant's own modes in the UDE form (6 significant digits)."""
-    w_o = float(f"{5.0 * max(req.fastest_outer, _mode_radius(req.a_bar)):.6g}")
+    outer-loop pole and the plant's own modes in the UDE form, exactly (not rounded:
+    the gains and ``tau`` follow the documented formula to rounding)."""
+    w_o = 5.0 * max(req.fastest_outer, _mode_radius(req.a_bar))
     if not w_o > 0:
         raise DesignError(f"{req.where}: no default estimator bandwidth (five times the fastest "
                           "outer-loop pole or plant mode, and all of them are at 0 here); give the "

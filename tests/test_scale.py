@@ -1,0 +1,263 @@
+"""The numbers do not depend on the user's units (docs/design.md, "Any units").
+
+Two plants, each written in two systems of units:
+
+- a charge-driven parallel-plate MEMS actuator, ``x'' = (-k x - c x' + Q^2/(2 epsA))/m``,
+  ``Q' = i``, in SI (metres, coulombs, amperes: terms of 1e-29) and in um / pC / uA;
+- a two-tank process in seconds and in minutes (``[plant].time_unit = "min"``).
+
+The change of units maps every gain, pole and polynomial by hand-derived factors;
+the tests check the maps, the verdicts, the largest stable sample times, and the
+matrix exponential of the badly scaled sampled loop against 60-digit mpmath.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+
+import mpmath
+import numpy as np
+import pytest
+
+from ude_design.design.discretize import expm_scaled
+from ude_design.design.load import design_of
+from ude_design.design.stability import analyze_stability, discrete_closed_loop
+from ude_design.errors import UdeDesignError
+from ude_design.model.analysis import analyze
+from ude_design.model.plant import make_plant
+from ude_design.model.plantfile import parse_plant_file
+from ude_design.model.scales import state_scales
+
+EPSA, K, M, C = 8.854e-20, 1.0, 1e-9, 3.2e-6
+X0 = 0.5e-6
+Q0 = math.sqrt(2 * EPSA * K * X0)        # the equilibrium charge, by hand
+
+
+def _mems(units: str, discretization: str = "euler") -> dict:
+    """The MEMS plant file in SI (``units = "si"``) or um / pC / uA (``"micro"``).
+
+    In um / pC / uA: x = 1e6 x_SI, Q = 1e12 Q_SI, i = 1e6 i_SI, so Q' = 1e6 i and
+    Q^2/(2 epsA) keeps its value when epsA is written 1e18 epsA_SI (force in N on um
+    terms: every term of x'' scales by 1e6, as x'' does)."""
+    if units == "si":
+        xs, qs, eps, kq = 1.0, 1.0, EPSA, 1.0
+    else:
+        xs, qs, eps, kq = 1e6, 1e12, EPSA * 1e18, 1e6
+    text = f"""
+name = "mems"
+[plant]
+states = ["x", "v", "Q"]
+inputs = ["i"]
+outputs = ["x"]
+operating_point = {{ x = {X0 * xs!r}, v = 0.0, Q = {Q0 * qs!r} }}
+[plant.dynamics]
+x = "v"
+v = "(-k*x - c*v + Q**2/(2*epsA))/m"
+Q = "kq*i"
+[plant.nominal]
+m = {M!r}
+k = {K!r}
+c = {C!r}
+epsA = {eps!r}
+kq = {kq!r}
+[plant.true]
+k = 1.1
+[design]
+structure = "observer_iol_udem"
+sample_time = 1e-6
+outer = {{ settling_time = 2e-4, damping = 0.8 }}
+observer = {{ poles = [-2e5, -2e5, -2e5] }}
+ude = {{ tau = 2e-5 }}
+discretization = "{discretization}"
+"""
+    return tomllib.loads(text)
+
+
+def _tanks(unit: str) -> dict:
+    """Two tanks in series in seconds, or in minutes: every rate x60, every time /60,
+    the inflow in m^3/min (x60)."""
+    f = 60.0 if unit == "min" else 1.0
+    text = f"""
+name = "tanks"
+[plant]
+time_unit = "{unit}"
+states = ["h1", "h2"]
+inputs = ["q"]
+outputs = ["h2"]
+operating_point = {{ h1 = 1.0, h2 = 0.64 }}
+[plant.dynamics]
+h1 = "(q - k1*sqrt(h1))/A1"
+h2 = "(k1*sqrt(h1) - k2*sqrt(h2))/A2"
+[plant.nominal]
+k1 = {0.004 * f!r}
+k2 = {0.005 * f!r}
+A1 = 2.0
+A2 = 1.5
+[plant.true]
+k1 = {0.0045 * f!r}
+A2 = 1.6
+[design]
+structure = "observer_iol_udem"
+outer = {{ settling_time = {600.0 / f!r}, damping = 0.8 }}
+observer = {{ poles = [{-0.1 * f!r}, {-0.1 * f!r}] }}
+ude = {{ tau = {5.0 / f!r} }}
+sample_time = {0.1 / f!r}
+discretization = "zoh"
+"""
+    return tomllib.loads(text)
+
+
+def _design(doc):
+    pf = parse_plant_file(doc)
+    d = design_of(pf)
+    return d, analyze_stability(d)
+
+
+@pytest.fixture(scope="module")
+def mems():
+    return {u: _design(_mems(u)) for u in ("si", "micro")}
+
+
+@pytest.fixture(scope="module")
+def tanks():
+    return {u: _design(_tanks(u)) for u in ("s", "min")}
+
+
+def _poly_close(p, q, tol=1e-9):
+    """Coefficient by coefficient, against the polynomial's own scale."""
+    p, q = np.real_if_close(np.asarray(p)), np.real_if_close(np.asarray(q))
+    scale = np.max(np.abs(q))
+    return p.shape == q.shape and np.max(np.abs(p - q)) <= tol * scale
+
+
+def test_mems_in_si_units_is_designed(mems):
+    d, st = mems["si"]
+    # b(x) = Q/(epsA m) at the operating point, by hand
+    assert float(d.analysis.ude_form.b0[0][0]) == pytest.approx(Q0 / (EPSA * M), rel=1e-9)
+    assert st.stable["implemented_nominal_plant"] and st.stable["discrete_nominal_plant"]
+
+
+def test_mems_gains_and_polynomials_are_the_same_in_both_units(mems):
+    (d1, s1), (d2, s2) = mems["si"], mems["micro"]
+    g1, g2 = d1.gains_dict(), d2.gains_dict()
+    # y = x scales by 1e6 in every derivative: the outer and observer gains (rates) and
+    # b0 (x''' per i: 1e6/1e6) are unchanged
+    for key in ("m", "L", "b0", "tau"):
+        a, b = np.array(g1[key], float), np.array(g2[key], float)
+        assert np.allclose(a, b, rtol=1e-12, atol=1e-12 * np.max(np.abs(a))), key
+    for key in ("implemented_nominal_plant", "implemented_true_plant", "discrete_nominal_plant",
+                "discrete_true_plant"):
+        assert _poly_close(np.poly(getattr(s1, key)), np.poly(getattr(s2, key))), key
+    assert s1.verdict()[0] == s2.verdict()[0]
+    for m in s1.max_stable_sample_time:
+        assert s1.max_stable_sample_time[m] == pytest.approx(s2.max_stable_sample_time[m], rel=1e-3)
+
+
+def test_mems_true_plant_equilibrium_is_found_in_both_units(mems):
+    # the true plant (k = 1.1) rests at x0 with Q = sqrt(2 epsA k_true x0): it exists, so
+    # the true-plant sets are part of the verdict in both units
+    for u, (d, st) in mems.items():
+        pt = st.true_plant_point
+        assert pt.found, (u, pt.note)
+        q_true = math.sqrt(2 * EPSA * 1.1 * X0) * (1.0 if u == "si" else 1e12)
+        assert pt.x[2] == pytest.approx(q_true, rel=1e-6), u
+
+
+def test_mems_zoh_sampled_loop_is_stable_and_its_exponential_is_exact():
+    d, st = _design(_mems("micro", "zoh"))
+    ctrl, plant = st.matrices["controller_nominal"], st.matrices["plant_nominal"]
+    T = d.sample_time
+    D = discrete_closed_loop(ctrl, plant, T, "zoh")
+    rho = max(abs(np.linalg.eigvals(D)))
+    # the same loop with both exponentials in 60 digits
+    n, nu, ns = plant.A.shape[0], plant.B.shape[1], ctrl.A.shape[0]
+
+    def mp_expm(Mx):
+        with mpmath.workdps(60):
+            return np.array(mpmath.expm(mpmath.matrix(Mx.tolist())).tolist(), dtype=float)
+    aug = np.zeros((n + nu, n + nu))
+    aug[:n, :n], aug[:n, n:] = plant.A * T, plant.B * T
+    E, E_ref = expm_scaled(aug), mp_expm(aug)
+    # entry by entry in the balanced coordinates of the matrix itself
+    sc = np.array([max(np.max(np.abs(E_ref[i, :])), 1e-300) for i in range(n + nu)])
+    assert np.max(np.abs(E - E_ref) / sc[:, None]) <= 1e-12
+    caug = np.zeros((2 * ns, 2 * ns))
+    caug[:ns, :ns], caug[:ns, ns:] = ctrl.A * T, np.eye(ns) * T
+    Ec, Ec_ref = expm_scaled(caug), mp_expm(caug)
+    scc = np.array([max(np.max(np.abs(Ec_ref[i, :])), 1e-300) for i in range(2 * ns)])
+    assert np.max(np.abs(Ec - Ec_ref) / scc[:, None]) <= 1e-10
+    # ... and the sampled loop built from the 60-digit exponentials has the same radius
+    Phi, Gam = E_ref[:n, :n], E_ref[:n, n:]
+    Ad, Bd = Ec_ref[:ns, :ns], Ec_ref[:ns, ns:]
+    Ak = Ad + Bd @ ctrl.Bu @ ctrl.C
+    Bk = Bd @ (ctrl.Bm + ctrl.Bu @ ctrl.Dm)
+    Dref = np.vstack([np.hstack([Phi + Gam @ ctrl.Dm @ plant.M, Gam @ ctrl.C]),
+                      np.hstack([Bk @ plant.M, Ak])])
+    rho_ref = max(abs(np.linalg.eigvals(Dref)))
+    assert rho == pytest.approx(rho_ref, abs=1e-8) and rho_ref < 1
+    assert st.stable["discrete_nominal_plant"]
+    assert st.max_stable_sample_time["zoh"] > T
+
+
+def test_tanks_in_minutes_map_to_seconds(tanks):
+    (d1, s1), (d2, s2) = tanks["s"], tanks["min"]
+    g1, g2 = d1.gains_dict(), d2.gains_dict()
+    # v = r'' + m2 (r' - y') + m1 (r - y): m1 in 1/time^2, m2 in 1/time
+    m1, m2 = np.array(g1["m"][0], float), np.array(g2["m"][0], float)
+    assert m2 == pytest.approx(m1 * np.array([3600.0, 60.0]), rel=1e-12)
+    L1, L2 = np.array(g1["L"][0], float), np.array(g2["L"][0], float)
+    assert L2 == pytest.approx(L1 * np.array([60.0, 3600.0]), rel=1e-12)
+    # b0: h2'' per q: (1/60^2)/(1/60) -> x60
+    assert float(g2["b0"][0][0]) == pytest.approx(60 * float(g1["b0"][0][0]), rel=1e-12)
+    # continuous polynomials: lambda_min = 60 lambda_s, coefficient k scaled by 60^k
+    for key in ("implemented_nominal_plant", "implemented_true_plant"):
+        p1, p2 = np.poly(getattr(s1, key)).real, np.poly(getattr(s2, key)).real
+        assert _poly_close(p2, p1 * 60.0 ** np.arange(len(p1))), key
+    # sampled: the same z-plane polynomials
+    for key in ("discrete_nominal_plant", "discrete_true_plant"):
+        assert _poly_close(np.poly(getattr(s1, key)), np.poly(getattr(s2, key))), key
+    assert s1.verdict()[0] == s2.verdict()[0]
+    for m in s1.max_stable_sample_time:
+        assert s2.max_stable_sample_time[m] * 60 == pytest.approx(s1.max_stable_sample_time[m], rel=2e-3)
+    assert s1.margins["gain_db"] == pytest.approx(s2.margins["gain_db"], rel=1e-6)
+    assert s1.margins["phase_deg"] == pytest.approx(s2.margins["phase_deg"], rel=1e-6)
+    assert s2.margins["delay_s"] * 60 == pytest.approx(s1.margins["delay_s"], rel=1e-6)
+
+
+def test_state_scales_follow_the_plant():
+    doc = _mems("si")
+    pf = parse_plant_file(doc)
+    s = state_scales(pf.plant)
+    assert s[0] == pytest.approx(X0) and s[2] == pytest.approx(Q0)
+    # v0 = 0: carried over through the Jacobian's balancing, within a factor of 2 of
+    # x0 times the plant's rate sqrt(k/m) or of the scale x' = v asks for
+    assert 1e-3 < s[1] / (X0 * math.sqrt(K / M)) < 1e3
+    doc["plant"]["scales"] = {"v": 0.02}
+    assert state_scales(parse_plant_file(doc).plant)[1] == 0.02
+
+
+def test_tiny_operating_charge_with_a_huge_gain_is_designed():
+    # q' = -a q + K q u with q0 = 1e-10 and K = 1e25: b(q0) = K q0 = 1e15
+    p = make_plant("q", states=["q"], inputs=["u"], outputs=["q"],
+                   dynamics={"q": "-a*q + K*q*u"}, nominal={"a": 2.0, "K": 1e25},
+                   operating_point={"q": 1e-10}, operating_input={"u": 2e-25})
+    an = analyze(p)
+    assert an.relative_degree == (1,) or list(an.relative_degree) == [1]
+    assert float(an.ude_form.b0[0][0]) == pytest.approx(1e15, rel=1e-12)
+    assert not any("not defined" in w for w in an.warnings)
+
+
+@pytest.mark.parametrize("bad", [{"x": -1.0}, {"x": 0.0}, {"nope": 1.0}, {"x": "big"}])
+def test_bad_scales_are_refused(bad):
+    doc = _mems("si")
+    doc["plant"]["scales"] = bad
+    with pytest.raises(UdeDesignError, match="scales"):
+        parse_plant_file(doc)
+
+
+def test_bad_time_unit_is_refused():
+    doc = _tanks("s")
+    doc["plant"]["time_unit"] = "fortnight"
+    with pytest.raises(UdeDesignError, match="time_unit"):
+        parse_plant_file(doc)

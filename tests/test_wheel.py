@@ -32,7 +32,7 @@ def test_wheel_holds_every_subpackage_and_the_data(tmp_path):
     src = tmp_path / "src"
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc", "*.so", "*.o", "results")
     for item in ("ude_design", "codegen", "examples", "benchmarks", "setup.py", "pyproject.toml",
-                 "README.md"):
+                 "README.md", "LICENSE"):
         if (ROOT / item).is_dir():
             shutil.copytree(ROOT / item, src / item, ignore=ignore)
         else:
@@ -62,3 +62,14 @@ def test_wheel_holds_every_subpackage_and_the_data(tmp_path):
         for f in files:
             assert f"{pkg}/{f}" in names, f"{pkg}/{f}"
     assert any(n.endswith("entry_points.txt") for n in names)
+    # PEP 561: the type hints ship with the package; the licence travels with the wheel
+    assert "ude_design/py.typed" in names
+    assert "ude_design/__main__.py" in names
+    licences = [n for n in names if ".dist-info/" in n and n.rsplit("/", 1)[-1] == "LICENSE"]
+    assert licences, sorted(n for n in names if ".dist-info/" in n)
+    text = zipfile.ZipFile(wheels[0]).read(licences[0]).decode()
+    assert text.startswith("MIT License") and "The ude-design developers" in text
+    meta = zipfile.ZipFile(wheels[0]).read(
+        next(n for n in names if n.endswith(".dist-info/METADATA"))).decode()
+    assert "Classifier: License :: OSI Approved :: MIT License" in meta
+    assert "Classifier: Typing :: Typed" in meta

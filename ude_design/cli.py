@@ -11,6 +11,7 @@ import argparse
 import json
 import os
 import sys
+import time
 import warnings
 from typing import Sequence
 
@@ -71,15 +72,69 @@ class _Parser(argparse.ArgumentParser):
         raise _ArgumentError(f"{self.prog}: {message} (see {self.prog} --help)")
 
 
+class _Clock:
+    """``-v``: the time of each stage, on stderr, as the stage ends
+    (``[   1.23 s] design: 0.84 s``: the time since the command started, then the stage's)."""
+
+    def __init__(self, verbose: bool = False) -> None:
+        self.verbose = verbose
+        self.start = self.last = time.perf_counter()
+
+    def lap(self, label: str) -> None:
+        """The stage ``label`` ends now."""
+        now = time.perf_counter()
+        if self.verbose:
+            print(f"[{now - self.start:8.2f} s] {label}: {now - self.last:.2f} s", file=sys.stderr)
+        self.last = now
+
+
+def _quiet(args) -> bool:
+    """``-q``: stdout carries only the verdict (errors and warnings on stderr are unchanged)."""
+    return bool(getattr(args, "quiet", False))
+
+
+def _clock(args) -> _Clock:
+    clock = getattr(args, "clock", None)
+    if clock is None:
+        clock = args.clock = _Clock(bool(getattr(args, "verbose", False)))
+    return clock
+
+
+class _Steps:
+    """The ``progress`` callable of a verb that reports its steps (``report``, ``compare``):
+    prints each line unless ``-q``; with ``-v`` each line starts a stage that the next ends."""
+
+    def __init__(self, args, show: bool = True) -> None:
+        self.clock, self.show, self.current = _clock(args), show and not _quiet(args), None
+        self.started = False
+
+    def __call__(self, line: str) -> None:
+        if not self.started:
+            self.clock.lap("imports and plant files")
+            self.started = True
+        self.end()
+        self.current = line.strip() or None
+        if self.show:
+            print(line)
+
+    def end(self) -> None:
+        if self.current is not None:
+            self.clock.lap(self.current)
+        self.current = None
+
+
 # --------------------------------------------------------------------- verbs
 def _cmd_analyze(args) -> int:
     from .model.plantfile import load_plant_file
     from .report.text import analysis_text
 
-    analysis = _analyze(load_plant_file(args.plant))
+    pf = load_plant_file(args.plant)
+    _clock(args).lap("load the plant file")
+    analysis = _analyze(pf)
+    _clock(args).lap("analysis")
     if args.json:
         _print_json(analysis.to_dict())
-    else:
+    elif not _quiet(args):          # no verdict: -q prints nothing, the exit code answers
         print(analysis_text(analysis))
     return 0
 
@@ -125,6 +180,13 @@ def _design_overrides(args) -> dict:
     return out
 
 
+#: The built-in structures, for ``--help`` only: the parser is built without importing
+#: the design stage (sympy, casadi), so that ``--help``, ``--version`` and a mistake in the
+#: arguments answer at once. ``--structure`` itself is checked against the registry
+#: (``ude_design.design.structures.names()``); tests/test_conventions.py keeps the two equal.
+STRUCTURE_NAMES = ("iol", "iol_ude", "iol_udem", "observer_iol_udem", "observer_iol_eso", "iol_tdc")
+
+
 def _add_design_options(p) -> None:
     p.add_argument("--observer-poles", metavar="P1,P2,...",
                    help="observer poles, comma-separated, Python complex syntax (-50,-50); "
@@ -141,8 +203,7 @@ def _add_design_options(p) -> None:
     p.add_argument("--sample-time", metavar="SECONDS", help="controller sample time")
     p.add_argument("--discretization", metavar="METHOD",
                    help="euler | tustin | zoh | rk4")
-    from .design.structures import names as structure_names
-    p.add_argument("--structure", metavar="NAME", help=" | ".join(structure_names()))
+    p.add_argument("--structure", metavar="NAME", help=" | ".join(STRUCTURE_NAMES))
     p.add_argument("--allow-unstable", action="store_true",
                    help="accept unstable or zero poles (as allow_unstable = true in [design])")
 
@@ -160,12 +221,18 @@ def _cmd_design(args) -> int:
         from .outdir import check_output_target
         check_output_target(args.plot, ours=_figure_folder)
     _, d, st = load_design(args.plant, **_design_overrides(args))
+    _clock(args).lap("analysis, design and stability analysis")
     figures = _design_plots(d, st, args)
+    if figures is not None:
+        _clock(args).lap("figures")
     if args.json:
         body = design_dict(d, st)
         if figures is not None:
             body["figures"] = [str(f) for f in figures]
         _print_json(body)
+    elif _quiet(args):
+        level, reasons = st.verdict()
+        print("\n".join([f"linear verdict: {level}", *(f"  - {r}" for r in reasons)]))
     else:
         print(design_text(d, st))
         if figures is not None:
@@ -202,19 +269,24 @@ def _cmd_generate(args) -> int:
     out = check_output_target(args.output, ours=_library_folder_of(None), force=args.force)
     pf = load_plant_file(args.plant)
     d = design_of(pf, **_design_overrides(args))
+    _clock(args).lap("analysis and design")
     lib = generate_library(d, args.precision)
+    _clock(args).lap(f"generate C ({args.precision})")
     if args.precision == "float":
-        _refuse_inadequate_float(d, pf)
+        _refuse_inadequate_float(d, pf, quiet=_quiet(args))
+        _clock(args).lap("float adequacy (host replay)")
     failing = _linear_fail(d)
+    _clock(args).lap("linear verdict")
     # a folder holding this library and other files: replace ours, keep the others
     force = args.force or _library_folder_of(lib.name)(out)
     with output_folder(out, ours=_library_folder_of(lib.name, only=set(lib.files)),
                        force=force) as tmp:
         written = write_library(lib, tmp)
+    _clock(args).lap("write the files")
     if args.json:
         from .report.written import library_summary
         _print_json(library_summary(lib, out, [p.name for p in written]))
-    else:
+    elif not _quiet(args):
         print(f"wrote {len(written)} files to {out}/: " + ", ".join(p.name for p in written))
     if failing:
         print(f"warning: the design's linear verdict is FAIL ({failing}); the library is written "
@@ -233,9 +305,10 @@ def _linear_fail(d) -> str:
     return "; ".join(reasons[:3]) + ("; ..." if len(reasons) > 3 else "") if verdict == "FAIL" else ""
 
 
-def _refuse_inadequate_float(d, pf) -> None:
+def _refuse_inadequate_float(d, pf, quiet: bool = False) -> None:
     """CodegenError when float is not enough for ``d`` (the host replay of the PIL
-    sequence of ``pf``'s [simulation] fails its margin); a note when it cannot be judged."""
+    sequence of ``pf``'s [simulation] fails its margin); a note when it cannot be judged
+    (none with ``quiet``)."""
     from .errors import BuildError, CodegenError
     from .sim.scenario import scenario_from_table
     from .verify.host import float_adequacy
@@ -243,11 +316,12 @@ def _refuse_inadequate_float(d, pf) -> None:
     try:
         ok, reason = float_adequacy(d, scenario_from_table(pf.simulation, pf.plant))
     except BuildError as exc:
-        print(f"note: float adequacy not checked ({exc})")
+        if not quiet:
+            print(f"note: float adequacy not checked ({exc})")
         return
     if not ok:
         raise CodegenError(reason)
-    if reason:
+    if reason and not quiet:
         print(f"note: {reason}")
 
 
@@ -285,6 +359,7 @@ def _cmd_verify(args) -> int:
         read_manifest(args.library)          # a missing folder is refused before any work
     pf = load_plant_file(args.plant)
     d = design_of(pf, **_design_overrides(args))
+    _clock(args).lap("analysis and design")
     from .sim.scenario import scenario_from_table
     scenario = scenario_from_table(pf.simulation, pf.plant)
     settings = VerifySettings.from_plant_file(pf)
@@ -294,6 +369,7 @@ def _cmd_verify(args) -> int:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         st = analyze_stability(d)
+    _clock(args).lap("stability analysis")
     results = []
     if args.library:
         asked = None if args.precision == "both" else args.precision
@@ -308,8 +384,10 @@ def _cmd_verify(args) -> int:
                 lib_dir = f"{tmp}/{prec}"
                 write_library(generate_library(d, prec), lib_dir)
             ctl = load_controller(lib_dir)
+            _clock(args).lap(f"generate and build C ({prec})")
             results.append(verify_library(d, ctl, settings, stable=st.stable["discrete"],
                                           scenario=scenario))
+            _clock(args).lap(f"verify ({prec})")
     passed = all(r.passed for r in results)
     failed = [f"{r.precision}: {f}" for r in results for f in r.failed]
     if args.json:
@@ -331,6 +409,8 @@ def _cmd_verify(args) -> int:
                 "results": dicts,
             }
         _print_json(body)
+    elif _quiet(args):
+        print("verdict: " + ("PASS" if passed else "FAIL (" + "; ".join(failed) + ")"))
     else:
         print(f"verification of {d.name} ({d.structure}):")
         print(f"  {'check':<34} {'precision':<9} {'measured':>12} {'bound':>12}  verdict")
@@ -374,8 +454,27 @@ def _cmd_run(args) -> int:
     if duration is not None:
         _check_duration(args.plant, duration, overrides)
     summary = run_main(args.plant, args.output, duration=duration, target=not args.no_target,
-                       precision=args.precision, **overrides)
+                       precision=args.precision, progress=_run_progress(args), **overrides)
+    if _clock(args).verbose:
+        print("timings: " + ", ".join(f"{k.replace('_', ' ')} {v:.2f} s"
+                                      for k, v in summary.get("timings", {}).items())
+              + f"; total {summary.get('seconds', 0.0):.2f} s", file=sys.stderr)
     return 1 if summary["verdict"] == "FAIL" else 0
+
+
+def _run_progress(args):
+    """``run``'s progress lines: all of them, or with ``-q`` only the verdict and its reasons
+    (the last lines ``run`` prints)."""
+    if not _quiet(args):
+        return print
+    seen = []
+
+    def progress(line: str) -> None:
+        if line.startswith("verdict:"):
+            seen.append(True)
+        if seen:
+            print(line)
+    return progress
 
 
 def _check_duration(plant, duration: float, overrides: dict) -> None:
@@ -403,12 +502,20 @@ def _cmd_report(args) -> int:
     duration = _positive_float(args.duration, "--duration") if args.duration is not None else None
     t0 = time.perf_counter()
     out = check_output_target(args.output, ours=ours)
+    steps = _Steps(args)
     with output_folder(out, ours=ours) as tmp:
         if args.plants:
-            outcomes = plants_report(tmp, args.plants, duration=duration, progress=print,
+            outcomes = plants_report(tmp, args.plants, duration=duration, progress=steps,
                                      fmt=args.figure_format)
         else:
-            outcomes = paper_report(tmp, duration=duration, progress=print, fmt=args.figure_format)
+            outcomes = paper_report(tmp, duration=duration, progress=steps, fmt=args.figure_format)
+        steps.end()
+    _clock(args).lap("write the report")
+    if _quiet(args):            # each case's verdict
+        for o in outcomes:
+            m = o.metrics
+            print(f"{m['plant']}/{m['case']} ({m['structure']}): {m['verdict']}")
+        return 0
     print(f"{'case':<32} {'structure':<18} {'max|e| after transient':>24} {'peak|u|':>10} verdict")
     for o in outcomes:
         m = o.metrics
@@ -426,11 +533,18 @@ def _cmd_compare(args) -> int:
 
     duration = _positive_float(args.duration, "--duration") if args.duration is not None else None
     rows = parse_rows(args.structures)
+    steps = _Steps(args, show=not args.json)
     res, body, out = compare_main(args.plant, args.output, rows=rows, duration=duration,
-                                  progress=(lambda _line: None) if args.json else print,
-                                  target=not args.no_target, fmt=args.figure_format)
+                                  progress=steps, target=not args.no_target, fmt=args.figure_format)
+    steps.end()
+    _clock(args).lap("write the comparison")
     if args.json:
         _print_json(body)
+    elif _quiet(args):          # each row's verdict
+        from .compare import row_dict
+        for r in res.rows:
+            print(f"{r.structure}:{r.tuning}: " + (f"refused: {r.error}" if r.error is not None else
+                  "{verdict} (linear {linear_verdict})".format(**row_dict(r))))
     else:
         print(result_text(res))
         print(f"wrote {out}/compare.md, compare.json and {len(res.scenarios)} figures")
@@ -476,6 +590,7 @@ def _cmd_target(args) -> int:
     pf = load_plant_file(args.plant)
     d = design_of(pf, **_design_overrides(args))
     scenario = scenario_from_table(pf.simulation, pf.plant)
+    _clock(args).lap("analysis and design")
     kw = dict(precision=args.precision, opt=args.opt, samples=samples, clock_hz=clock)
     with ExitStack() as stack:
         if args.output:
@@ -487,10 +602,14 @@ def _cmd_target(args) -> int:
             checks = check_boards(d, scenario, boards, out_dir=work, **kw)
         else:
             checks = [check_board(d, scenario, boards[0], out_dir=work, **kw)]
+    _clock(args).lap("cross builds, PIL, size and timing")
     passed = all(c.passed for c in checks)
     if args.json:
         _print_json({"boards": [c.to_dict() for c in checks]} if args.board == "all"
                     else checks[0].to_dict())
+    elif _quiet(args):
+        print("verdict: " + ("PASS" if passed else
+                             "FAIL (" + ", ".join(c.board for c in checks if not c.passed) + ")"))
     else:
         print(boards_table(d.name, checks) if args.board == "all" else checks[0].text(d.name))
         if args.output:
@@ -525,16 +644,22 @@ def _cmd_robustness(args) -> int:
         res = run_campaign(args.plant, args.output, samples=count(args.samples, "--samples", 1),
                            seed=count(args.seed, "--seed", 0), workers=workers,
                            scheduler=args.scheduler, resume=args.resume,
-                           progress=sys.stderr.isatty() and not args.json)
+                           progress=sys.stderr.isatty() and not args.json and not _quiet(args))
     except CampaignInterrupted as exc:
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 130 if exc.signal_interrupt else 1
+    _clock(args).lap("campaign")
     files = write_report(res)
+    _clock(args).lap("report and figures")
     sm = res.summary
     if args.json:
         _print_json(sm)
         return 0
     ci = sm["stable_ci95"]
+    if _quiet(args):        # a campaign's verdict: P(stable) in simulation
+        print(f"stable in simulation: {sm['stable']} ({sm['stable_fraction']:.4g}"
+              + (f", 95 % CI [{ci[0]:.4g}, {ci[1]:.4g}] Wilson" if ci else "") + ")")
+        return 0
     print(f"{sm['plant']} robustness ({sm['kind'].replace('_', ' ')}, {sm['samples']} samples, "
           f"case {sm['case']}, {sm['structure']}):")
     print(f"  stable in simulation: {sm['stable']} ({sm['stable_fraction']:.4g}"
@@ -661,7 +786,17 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue an interrupted campaign in -o DIR")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.set_defaults(func=_cmd_robustness)
+    for p in sub.choices.values():
+        _add_verbosity(p)
     return parser
+
+
+def _add_verbosity(p) -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("-q", "--quiet", action="store_true",
+                   help="print only the verdict (errors and warnings still go to stderr)")
+    g.add_argument("-v", "--verbose", action="store_true",
+                   help="also print each stage's time, on stderr")
 
 
 def _dash_values(parser: argparse.ArgumentParser, argv: Sequence[str]) -> list[str]:
@@ -694,6 +829,15 @@ def _dash_values(parser: argparse.ArgumentParser, argv: Sequence[str]) -> list[s
     return out
 
 
+def _check_plants(args: argparse.Namespace) -> None:
+    """A PLANT that is neither a built-in name nor a file is refused before the verb
+    imports the stages (sympy, casadi: seconds of CPU for a typing mistake)."""
+    from .model.plantfile import resolve_plant_source
+    plants = getattr(args, "plants", None) or []
+    for spec in ([args.plant] if getattr(args, "plant", None) is not None else []) + list(plants):
+        resolve_plant_source(spec)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``ude-design``; returns the exit code."""
     parser = _parser()
@@ -702,7 +846,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except _ArgumentError as exc:
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
+    args.clock = _Clock(args.verbose)
     try:
+        _check_plants(args)
         return int(args.func(args) or 0)
     except UdeDesignError as exc:
         message = " ".join(str(exc).split())

@@ -16,11 +16,13 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Mapping
+from typing import TYPE_CHECKING, Any, Mapping
 
 from ..errors import PlantError, PlantFileError, require
-from .plant import Plant, make_plant
 from ..resources import examples_dir
+
+if TYPE_CHECKING:   # .plant imports sympy: loaded when a file is parsed, so that
+    from .plant import Plant   # resolve_plant_source (the CLI's first check) stays light
 
 __all__ = ["PlantFile", "load_plant_file", "load_plant", "parse_plant_file", "BUILTIN_PLANTS",
            "resolve_plant_source"]
@@ -149,6 +151,7 @@ def _parse(doc: Mapping, source: str) -> PlantFile:
     description = doc.get("description", "")
     if not isinstance(description, str):
         raise PlantFileError("'description' must be a string")
+    from .plant import make_plant
     plant = make_plant(
         name,
         states=_string_list(plant_t, "states"),

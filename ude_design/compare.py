@@ -45,13 +45,14 @@ import tempfile
 import warnings
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Callable, Sequence
 
 import numpy as np
 
 from .design import structures
 from .design.load import analysis_of
-from .design.spec import DesignSpec, design as make_design
-from .design.stability import analyze_stability
+from .design.spec import Design, DesignSpec, design as make_design
+from .design.stability import Stability, analyze_stability
 from .errors import DesignError, UdeDesignError
 from .model.plantfile import load_plant_file
 from .outdir import check_output_target, holds_only, output_folder
@@ -83,8 +84,8 @@ class CompareRow:
 
     structure: str
     tuning: str
-    design: object = field(repr=False, default=None)
-    stability: object = field(repr=False, default=None)
+    design: Design | None = field(repr=False, default=None)      # None for a refused row
+    stability: Stability | None = field(repr=False, default=None)
     cases: tuple = ()                 # case metrics dicts, the top-level scenario first
     results: tuple = field(repr=False, default=())
     text_bytes: object = None
@@ -203,7 +204,8 @@ def _target_numbers(design, scenario, work: Path) -> tuple:
     return size, insns
 
 
-def compare(plant: str, *, rows=None, duration: float | None = None, progress=None,
+def compare(plant: str, *, rows: Sequence[tuple[str, str]] | None = None,
+            duration: float | None = None, progress: Callable[[str], object] | None = None,
             target: bool = True) -> CompareResult:
     """Design, analyse, generate and simulate every row (module docstring).
 
@@ -325,6 +327,7 @@ def row_dict(row: CompareRow) -> dict:
         out["error"] = row.error
         return out
     d, st = row.design, row.stability
+    assert d is not None and st is not None     # a row that is not refused was designed
     main = row.cases[0] if row.cases else {}
     out.update({k: main.get(k) for k in METRICS})
     mg = st.margins

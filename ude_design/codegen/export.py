@@ -12,6 +12,7 @@ import json
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import sympy as sp
 
@@ -23,6 +24,9 @@ from ..errors import CodegenError, require
 from .buildfiles import cmake_fragment, example_main
 from .graph import ControllerGraph, build_graph
 from .refgen import reference_files
+
+if TYPE_CHECKING:
+    from ..design.spec import Design
 
 __all__ = ["CLibrary", "generate_library", "write_library", "PRECISIONS", "RESTART_AT",
            "shaping_versions"]
@@ -121,7 +125,8 @@ def _facts(design, graph: ControllerGraph, precision: str) -> dict:
     }
 
 
-def generate_library(design, precision: str = "double", graph: ControllerGraph | None = None) -> CLibrary:
+def generate_library(design: Design, precision: str = "double",
+                     graph: ControllerGraph | None = None) -> CLibrary:
     """The library files of ``design`` in ``precision`` (contract: docs/c-api.md).
 
     Parameters

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 import sympy as sp
@@ -26,6 +27,9 @@ import sympy as sp
 from ..errors import DesignError
 from ..model.program import Program
 from . import structures
+
+if TYPE_CHECKING:
+    from .spec import Design
 
 __all__ = ["eso_of_ude", "eso_poles_of_ude", "characteristic_coefficients",
            "coefficient_agreement", "trajectory_agreement"]
@@ -44,7 +48,7 @@ def eso_poles_of_ude(design) -> list:
         raise DesignError(f"the ESO equivalent is defined for observer_iol_udem with a first-order "
                           f"filter (structure {design.structure}, order {list(design.order)})")
     out = []
-    for eq in structures.of(design).eso_equivalent(design):
+    for eq in structures.of(design).eso_equivalent(design) or ():
         poles = []
         for re, im in eq["poles"]:
             poles.append(float(re) if abs(im) <= 1e-12 * max(1.0, abs(re)) else [float(re), float(im)])
@@ -67,7 +71,7 @@ def _pair_conjugates(poles: list) -> list:
     return out
 
 
-def eso_of_ude(design):
+def eso_of_ude(design: Design) -> Design:
     """The ``observer_iol_eso`` placed at the implemented estimator's roots of ``design``
     (the same outer loop, sample time, discretisation, realisation, saturation, checks).
 

@@ -10,6 +10,7 @@ line and by users' scripts::
 from __future__ import annotations
 
 import warnings
+from typing import Any
 
 from ..model.analysis import analyze
 from ..model.plantfile import PlantFile, load_plant_file
@@ -44,7 +45,8 @@ def design_of(pf: PlantFile, *, quiet: bool = True, origin: str | None = None,
         return design(an, spec)
 
 
-def load_design(plant: str, *, quiet: bool = True, **overrides) -> tuple[PlantFile, Design, Stability]:
+def load_design(plant: str, *, quiet: bool = True,
+                **overrides: Any) -> tuple[PlantFile, Design, Stability]:
     """Plant file (built-in name or path) to design and stability analysis.
 
     Parameters

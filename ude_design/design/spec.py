@@ -51,7 +51,7 @@ from __future__ import annotations
 import warnings
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
-from typing import Mapping
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -78,12 +78,16 @@ CHECK_DEFAULTS = {"gain_margin_db": 6.0, "phase_margin_deg": 30.0, "delay_margin
                   "min_damping": 0.2}
 
 
+#: A table of a plant file (``[design.outer]``, ...) or its Python equivalent.
+Table = Mapping[str, Any]
+
+
 class PerOutput(tuple):
     """One list of poles per output (``"-1,-2;-5"`` on the command line), told apart from
     one list for every output (a complex pole is itself a ``[re, im]`` list)."""
 
 
-def parse_pole_list(text: str, option: str) -> list:
+def parse_pole_list(text: str, option: str) -> list | PerOutput:
     """Poles from a command-line list such as ``"-2+1.5j,-2-1.5j"``.
 
     Parameters
@@ -96,7 +100,7 @@ def parse_pole_list(text: str, option: str) -> list:
 
     Returns
     -------
-    list
+    list or PerOutput
         Each pole as a number or ``[re, im]``, as a ``poles`` table holds them; with
         ``;``, a :class:`PerOutput` of such lists, one per output.
 
@@ -171,15 +175,15 @@ class DesignSpec:
     """
 
     structure: str = "observer_iol_udem"
-    outer: object = None
-    observer: object = None
-    ude: object = None
+    outer: Table | list | None = None
+    observer: Table | list | None = None
+    ude: Table | list | None = None
     sample_time: float = 0.001
     discretization: str = "euler"
-    saturation: object = None
-    checks: object = None
+    saturation: Table | float | list | None = None
+    checks: Table | None = None
     allow_unstable: bool = False
-    reference: object = None        # [design.reference]: the setpoint filter (codegen/refgen.py)
+    reference: Table | None = None       # [design.reference]: the setpoint filter (codegen/refgen.py)
     #: ``(table, option)`` pairs: the tables :meth:`with_overrides` replaced, so that
     #: messages about them name the option the user wrote (``"--outer-poles"``)
     overridden: tuple = field(default=(), compare=False)
@@ -201,9 +205,12 @@ class DesignSpec:
                               f"got {kw['allow_unstable']!r}")
         return DesignSpec(**kw)
 
-    def with_overrides(self, *, observer_poles=None, outer_poles=None, tau=None,
-                       sample_time=None, discretization=None, structure=None,
-                       implemented_poles=None, allow_unstable=None,
+    def with_overrides(self, *, observer_poles: list | PerOutput | None = None,
+                       outer_poles: list | PerOutput | None = None, tau: float | None = None,
+                       sample_time: float | None = None, discretization: str | None = None,
+                       structure: str | None = None,
+                       implemented_poles: list | PerOutput | None = None,
+                       allow_unstable: bool | None = None,
                        origin: str | None = None) -> "DesignSpec":
         """This spec with command-line style overrides (None: keep).
 
@@ -364,7 +371,7 @@ class Design:
         }
 
 
-def _pole_tables(key: str, poles) -> object:
+def _pole_tables(key: str, poles) -> dict | list:
     """``{key: poles}``, or one such table per output for :class:`PerOutput` lists."""
     if isinstance(poles, PerOutput):
         return [{key: list(p)} for p in poles]

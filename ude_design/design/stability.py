@@ -36,6 +36,7 @@ derivatives, while it sees the observer's.
 from __future__ import annotations
 
 import warnings
+from typing import TYPE_CHECKING
 from dataclasses import dataclass, field
 
 import control
@@ -47,7 +48,10 @@ from ..errors import DesignError, require
 from ..model.analysis import UdeDesignWarning
 from . import structures
 from .discretize import METHODS, expm_small, numeric_pair
-from .equilibrium import ControllerFunctions, loop_equilibrium
+from .equilibrium import ControllerFunctions, LoopPoint, loop_equilibrium
+
+if TYPE_CHECKING:
+    from .spec import Design
 from .linear import (closed_loop, linear_controller, linear_controller_at, linear_plant,
                      linear_plant_at)
 
@@ -112,13 +116,13 @@ class Stability:
     notes, warnings : tuple of str
     """
 
-    paper_eq36: tuple
-    implemented: tuple
+    paper_eq36: tuple | None
+    implemented: tuple | None
     implemented_true_plant: tuple
     discrete: tuple
     stable: dict
     max_stable_sample_time: dict
-    recommended_sample_time: object
+    recommended_sample_time: float | None
     margins: dict
     notes: tuple
     warnings: tuple
@@ -126,8 +130,8 @@ class Stability:
     discrete_nominal_plant: tuple = ()
     discrete_true_plant: tuple = ()
     checks: tuple = ()
-    true_plant_point: object = None
-    remedy: object = None
+    true_plant_point: LoopPoint | None = None
+    remedy: dict | None = None
     not_defined: dict = field(default_factory=dict)
     matrices: dict = field(repr=False, default_factory=dict)
 
@@ -136,7 +140,7 @@ class Stability:
         """The set keys whose instability FAILs the verdict (true-plant sets of a
         time-varying or equilibrium-less true plant only warn)."""
         p = self.true_plant_point
-        keys = VERDICT_SETS
+        keys: tuple[str, ...] = VERDICT_SETS
         if p is not None and (p.frozen or not p.found):
             keys = ("implemented_nominal_plant", "discrete_nominal_plant")
         return tuple(k for k in keys if self.stable.get(k) is not None)
@@ -274,7 +278,7 @@ def _rho(M: np.ndarray) -> float:
     return float(np.max(np.abs(np.linalg.eigvals(M))))
 
 
-def _max_stable_T(ctrl, plant, method: str, continuous_stable: bool) -> float:
+def _max_stable_T(ctrl, plant, method: str, continuous_stable: bool | None) -> float:
     """The largest stable sample time of ``method`` (``ctrl``: a controller, or a function
     of ``T`` giving the controller at that sample time, for discrete-native structures)."""
     if not continuous_stable:
@@ -310,7 +314,7 @@ def max_stable_text(max_T: dict) -> str:
 
 
 def series_125(lo: float = 1e-6, hi: float = 1.0) -> list:
-    out = []
+    out: list[float] = []
     exp = int(np.floor(np.log10(lo)))
     while True:
         for mant in (1, 2, 5):
@@ -334,7 +338,7 @@ def _clusters(c: np.ndarray, rel: float = 0.25) -> list:
 
     for i in range(len(c)):
         for j in range(i + 1, len(c)):
-            if abs(c[i] - c[j]) <= rel * max(abs(c[i]), abs(c[j]), 1e-12):
+            if abs(c[i] - c[j]) <= rel * max(float(abs(c[i])), float(abs(c[j])), 1e-12):
                 parent[root(i)] = root(j)
     groups: dict = {}
     for i in range(len(c)):
@@ -356,11 +360,11 @@ def _matches(cont, disc, T) -> bool:
     r, k = linear_sum_assignment(np.where(np.isfinite(cost), cost, 1e300))
     if not np.all(np.isfinite(cost[r, k])):
         return False
-    matched = np.empty(len(c), complex)
+    matched: np.ndarray = np.empty(len(c), complex)
     matched[r] = back[k]
     for group in _clusters(c):
         centre = np.mean(c[group])
-        scale = max(abs(centre), 1e-9)
+        scale = max(float(abs(centre)), 1e-9)
         if abs(np.mean(matched[group]) - centre) > 0.1 * scale:
             return False
         spread = 0.1 ** (1.0 / len(group))
@@ -520,7 +524,7 @@ def _sampled_crossings(Lj, T: float, points: int = 4000) -> tuple:
             if h.real < 0:
                 gains.append(1.0 / abs(h))
     h_end = Hs[-1]
-    if h_end.real < 0 and abs(h_end.imag) <= 1e-9 * max(abs(h_end), 1e-300):
+    if h_end.real < 0 and abs(h_end.imag) <= 1e-9 * max(float(abs(h_end)), 1e-300):
         gains.append(1.0 / abs(h_end))
     gains = [g for g in gains if np.isfinite(g) and g > 0 and 1.0 / g >= NEGLIGIBLE_LOOP_GAIN]
     rise = min((g for g in gains if g > 1.0), default=np.inf)
@@ -699,7 +703,8 @@ def _beside(value: float, limit: float) -> str:
     return repr(value)
 
 
-def _sampled_checks(design, checks, ctrl, plant, e_disc, T: float, sampled_stable: bool) -> list:
+def _sampled_checks(design, checks, ctrl, plant, e_disc, T: float,
+                    sampled_stable: bool | None) -> list:
     """The checks of :func:`_checks` on the sampled loop at ``T`` (its margins on
     ``z = e^(jwT)``, its eigenvalues mapped by ``ln z / T``), kept where they fail and
     the continuous loop's same check passed: near the largest stable sample time the
@@ -777,7 +782,7 @@ def _remedy(design, checks, margins) -> dict | None:
             "checks_fixed": fixed, "message": text}
 
 
-def analyze_stability(design) -> Stability:
+def analyze_stability(design: Design) -> Stability:
     """Every eigenvalue set, the margins and the checks of the module docstring for ``design``.
 
     A discrete-native structure (``iol_tdc``) has the sampled sets only: its
@@ -861,13 +866,13 @@ def analyze_stability(design) -> Stability:
         if len(e36) == len(e_impl) and _close_sets(e36, e_impl):
             notes.append("eq. 37 and the implemented loop (d exogenous) have the same eigenvalues")
         else:
-            why = []
+            differ: list[str] = []
             diff = struct.eq37_difference(len(e36), len(e_impl))
             if diff:
-                why.append(diff)
+                differ.append(diff)
             if len(e36) != len(e_impl):
-                why.append(f"eq. 36 has {len(e36)} states, the implemented loop {len(e_impl)}")
-            notes.append("eq. 37 and the implemented loop disagree: " + "; ".join(why or ["see eigenvalues"]))
+                differ.append(f"eq. 36 has {len(e36)} states, the implemented loop {len(e_impl)}")
+            notes.append("eq. 37 and the implemented loop disagree: " + "; ".join(differ or ["see eigenvalues"]))
     moved = (not _close_sets(e_disc, e_dnom)) if native else (not _close_sets(e_impl, e_nom))
     if moved:
         notes.append("with the nominal plant in the loop the eigenvalues move from the d-exogenous "
@@ -978,8 +983,8 @@ def _interval_text(intervals) -> str:
 class LoopVerdict:
     """:func:`loop_verdict`'s answer for one (perturbed) true plant."""
 
-    continuous: object          # bool, or None for a discrete-native structure
-    discrete: bool
+    continuous: bool | None     # None for a discrete-native structure
+    discrete: bool | None
     eigenvalues: tuple
     discrete_eigenvalues: tuple
     equilibrium_found: bool

@@ -174,7 +174,7 @@ class UdeForm:
     b0: tuple
     d: Program
     d_iol: Program
-    d_nominal: Program = None
+    d_nominal: Program | None = None
 
 
 @dataclass(frozen=True)
@@ -331,7 +331,7 @@ class _Numeric:
         outs = [expr, ca.jacobian(expr, self.x)] if jacobian else [expr]
         return ca.Function("f", [self.x, self.u, self.t], outs)
 
-    def at(self, program: Program, x, u=None, t=0.0, *, jacobian: bool = False):
+    def at(self, program: Program | ca.SX, x, u=None, t=0.0, *, jacobian: bool = False):
         fn = self.function(program, jacobian=jacobian)
         u = np.zeros(self.plant.m) if u is None else u
         res = fn(np.asarray(x, float), np.asarray(u, float), float(t))
@@ -519,7 +519,8 @@ def _normal_coordinates(dxi: np.ndarray, G0: np.ndarray, lams: Sequence[int]) ->
     total = dxi.shape[0]
     if total == n:
         return rows
-    low_idx, start = [], 0
+    low_idx: list = []
+    start = 0
     for lam in lams:
         low_idx.extend(range(start, start + lam - 1))
         start += lam
@@ -661,7 +662,8 @@ def _lie_pass(plant: Plant, which: str, prefix: str, lams=None, *, with_time: bo
     return tape, chains, rows, found
 
 
-def analyze(plant: Plant, *, known_linear="jacobian", b0="nominal") -> Analysis:
+def analyze(plant: Plant, *, known_linear: str | Sequence = "jacobian",
+            b0: str | float | Sequence = "nominal") -> Analysis:
     """Input-output analysis of a plant (eqs. 3, 19-20; MIMO 42-47).
 
     Parameters
@@ -726,7 +728,7 @@ def analyze(plant: Plant, *, known_linear="jacobian", b0="nominal") -> Analysis:
             + [ch[lam] for ch, lam in zip(chains_t, lams)]
             + [e for row in rows_t for e in row]
         )
-        check = (tape_t, chains_t, plant.model("true")[1], {})
+        check: tuple | None = (tape_t, chains_t, plant.model("true")[1], {})
     else:
         true_prog = _substituted(symbolic, dict(plant.true), _tape_prefix(plant, "wt"))
         # the real plant's parameters may give it a lower relative degree too
@@ -970,11 +972,11 @@ def _equilibrium_operating_point(plant: Plant, notes: list) -> Plant:
     if not rel.size or float(rel.max()) <= EQUILIBRIUM_TOL:
         return plant
     eq = output_equilibrium(fns, y0, x0, u0)
-    bad = ", ".join(f"d{xs[i]}/dt = {F[i]:.4g}" for i in np.flatnonzero(rel > EQUILIBRIUM_TOL))
+    residuals = ", ".join(f"d{xs[i]}/dt = {F[i]:.4g}" for i in np.flatnonzero(rel > EQUILIBRIUM_TOL))
     here = f"operating_point {_fmt_point(xs, x0)} with operating_input {_fmt_point(us, u0)}"
     if not eq.found:
         raise AnalysisError(
-            f"{here} is not an equilibrium of the nominal model ({bad}) and no equilibrium with the "
+            f"{here} is not an equilibrium of the nominal model ({residuals}) and no equilibrium with the "
             f"same outputs was found near it: give an operating point with F(x0, u0) = 0")
     xe, ue = np.array(eq.x), np.array(eq.u)
 

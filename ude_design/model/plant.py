@@ -26,7 +26,7 @@ import math
 import numbers
 import re
 from dataclasses import dataclass, field
-from typing import Iterable, Mapping, Sequence
+from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import sympy as sp
 
@@ -506,7 +506,7 @@ def make_plant(
     states: Sequence,
     inputs: Sequence,
     outputs: Sequence,
-    dynamics,
+    dynamics: Mapping[str, Any] | Sequence[Any],
     nominal: Mapping | None = None,
     true: Mapping | None = None,
     operating_point: Mapping | None = None,
@@ -514,7 +514,7 @@ def make_plant(
     units: Mapping | None = None,
     descriptions: Mapping | None = None,
     output_names: Sequence[str] | None = None,
-    parse=None,
+    parse: Callable[..., Any] | None = None,
 ) -> Plant:
     """Make a validated :class:`Plant` from names, expressions and numbers.
 

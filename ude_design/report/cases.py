@@ -24,6 +24,7 @@ import math
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable, Sequence
 
 from ..design.load import design_of
 from ..design.stability import SET_LABELS, analyze_stability
@@ -281,7 +282,8 @@ def notes_once(entries) -> list[str]:
     return out
 
 
-def write_report(out_dir: Path, sections: list, *, title: str, intro: list[str] = ()) -> Path:
+def write_report(out_dir: Path, sections: list, *, title: str,
+                 intro: Sequence[str] = ()) -> Path:
     """Write ``report.md`` and ``metrics.json``.
 
     Parameters
@@ -351,7 +353,8 @@ def eso_equivalence_line(designs: dict, outcomes) -> str | None:
     e = eso_of_ude(d)
     coeff = coefficient_agreement(characteristic_coefficients(d), characteristic_coefficients(e))
     mine = [o for o in outcomes if o.design_key == "{}" and o.result is not None]
-    agree, sims = 0.0, {}
+    agree = 0.0
+    sims: dict = {}
     for o in mine:
         sim = sims.get(o.scenario.plant)
         if sim is None:
@@ -368,8 +371,9 @@ def eso_equivalence_line(designs: dict, outcomes) -> str | None:
             f"{', '.join(o.scenario.name for o in mine)} within {agree:.2g} relative.")
 
 
-def plants_report(out_dir, plants, *, duration: float | None = None, progress=None,
-                  fmt: str = "png", title: str | None = None, intro=None) -> list:
+def plants_report(out_dir: str | Path, plants: Sequence[str], *, duration: float | None = None,
+                  progress: Callable[[str], object] | None = None, fmt: str = "png",
+                  title: str | None = None, intro: Sequence[str] | None = None) -> list:
     """Run every case of ``plants`` and write the report into ``out_dir``.
 
     Parameters
@@ -406,7 +410,8 @@ def plants_report(out_dir, plants, *, duration: float | None = None, progress=No
     require(out_dir, (str, Path), "out_dir", OutputError, "path")
     from ..model.plantfile import load_plant_file
     out_dir = Path(out_dir)
-    loaded, seen = [], {}
+    loaded: list = []
+    seen: dict = {}
     for p in plants:
         pf = load_plant_file(p)
         if pf.plant.name in seen:
@@ -437,7 +442,8 @@ def plants_report(out_dir, plants, *, duration: float | None = None, progress=No
     return all_outcomes
 
 
-def paper_report(out_dir, *, plants=PAPER_PLANTS, duration: float | None = None, progress=None,
+def paper_report(out_dir: str | Path, *, plants: Sequence[str] = PAPER_PLANTS,
+                 duration: float | None = None, progress: Callable[[str], object] | None = None,
                  fmt: str = "png") -> list:
     """Every case of the paper plants' files (``ude-design report`` without a plant).
 

@@ -11,15 +11,21 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from typing import TYPE_CHECKING
+
 from .frequency import loop_figures
 from .polemap import pole_map, z_plane_map
 from .style import check_format
 
+if TYPE_CHECKING:
+    from ..design.spec import Design
+    from ..design.stability import Stability
+
 __all__ = ["design_figures"]
 
 
-def design_figures(design, stability, out_dir: str | Path, *, stem: str | None = None,
-                   fmt: str = "png") -> list:
+def design_figures(design: Design, stability: Stability, out_dir: str | Path, *,
+                   stem: str | None = None, fmt: str = "png") -> list:
     """Write the pole maps and loop figures of ``design`` into ``out_dir``.
 
     Parameters

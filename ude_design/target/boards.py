@@ -132,7 +132,7 @@ def board_names() -> tuple[str, ...]:
     return tuple(BOARDS)
 
 
-def get_board(name) -> Board:
+def get_board(name: str | Board) -> Board:
     """The board called ``name``.
 
     Parameters

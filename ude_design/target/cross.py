@@ -585,7 +585,9 @@ def _worst_stack(func: str, frames: dict[str, tuple[int, str]], calls: dict[str,
         raise TargetBuildError(["stack analysis"], f"recursion: {' -> '.join((*_path, func))}")
     if "dynamic" in frames[func][1] and "bounded" not in frames[func][1]:
         raise TargetBuildError(["stack analysis"], f"{func}: unbounded dynamic stack")
-    best, chain, unresolved = -1, (), frozenset()
+    best = -1
+    chain: tuple[str, ...] = ()
+    unresolved: frozenset[str] = frozenset()
     for callee in sorted(calls.get(func, ())):
         if callee not in frames:
             unresolved |= {callee}
@@ -615,7 +617,8 @@ def _build_size_images(tc: Toolchain, src: Path, name: str, work: Path,
     return image, stand_in, lib_obj
 
 
-def size_report(lib_dir, name: str, work_dir, *, opt: str = "-Os", board=DEFAULT_BOARD,
+def size_report(lib_dir: str | Path, name: str, work_dir: str | Path, *, opt: str = "-Os",
+                board: str | Board = DEFAULT_BOARD,
                 extra_cflags: Sequence[str] = ()) -> SizeReport:
     """Flash, RAM and stack cost of a library's ``init`` and ``step`` on a board.
 

@@ -37,6 +37,7 @@ import re
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -228,7 +229,7 @@ def traced_counts(elf, name: str, meas0, meas, ref, *, nu: int, ny: int, dtype, 
         try:
             pcs = trace_pcs(tc.qemu, b.name, elf, cwd, log=cwd / "trace.log")
             insns = disassemble(elf, tc.gcc)
-            out = {"insns": insns}
+            out: dict[str, Any] = {"insns": insns}
             for fn in ("step", "output", "update"):
                 out[fn] = calls_of(pcs, symbol_address(elf, tc.gcc, f"{name}_{fn}"), insns)
         except (RuntimeError, KeyError) as exc:

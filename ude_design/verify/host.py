@@ -52,7 +52,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Mapping
+from typing import TYPE_CHECKING, Any, Mapping
 
 import numpy as np
 
@@ -63,6 +63,11 @@ from ..design.linear import _operating_subs, operating_measurement, operating_re
 from ..sim.plantsim import PlantModel
 from ..codegen.reference import ReferenceController
 from .pil import MIN_SAMPLES, pil_bounds, pil_scenario, pil_sequence, worst_channel, worst_text
+
+if TYPE_CHECKING:
+    from ..codegen.clib import Controller
+    from ..design.spec import Design
+    from ..sim.scenario import Scenario
 
 __all__ = ["VerifySettings", "StepResult", "ClosedLoopResult", "FloatReplay", "VerificationReport",
            "step_equivalence", "closed_loop", "float_replay", "float_adequacy", "verify_library",
@@ -108,7 +113,7 @@ class VerifySettings:
         bad = set(t) - _KEYS
         if bad:
             raise VerificationError(f"[verify]: unknown key(s) {sorted(bad)}; valid: {sorted(_KEYS)}")
-        kw = {}
+        kw: dict[str, Any] = {}
         for k in ("samples", "seed", "substeps"):
             if k in t:
                 v = t[k]
@@ -377,7 +382,7 @@ def step_equivalence(design, ctl, settings: VerifySettings | None = None) -> Ste
     r_us = ref.saturate(r_u)
     r_xn, _ = ref.update(X64, M64, R64, UA64)
     r_xs, _ = ref.update(X64, M64, R64, r_us)
-    ok = np.ones(N, bool)
+    ok: np.ndarray = np.ones(N, bool)
     if det is not None:
         ok &= np.abs(det) >= ref.singular_threshold * 10
     nu, ny, ns = ref.nu, ref.ny, ref.nstate
@@ -629,8 +634,8 @@ def float_adequacy(design, scenario=None) -> tuple[bool, str]:
                    + f" (bounds: {REPLAY_MARGIN:g} x the PIL bounds); use double")
 
 
-def verify_library(design, ctl, settings: VerifySettings | None = None, *,
-                   stable: bool = True, scenario=None) -> VerificationReport:
+def verify_library(design: Design, ctl: Controller, settings: VerifySettings | None = None, *,
+                   stable: bool = True, scenario: Scenario | None = None) -> VerificationReport:
     """Every check of the module docstring for one loaded library: step equivalence,
     the closed loop and, for a float library, the replay of the PIL sequence.
 

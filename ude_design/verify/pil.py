@@ -56,6 +56,7 @@ from __future__ import annotations
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -65,10 +66,13 @@ from ..design.limits import check_sample_count
 from ..errors import VerificationError, require
 from ..sim.scenario import Scenario, with_duration
 from ..sim.simulate import simulate
-from ..target.boards import DEFAULT_BOARD, get_board
+from ..target.boards import DEFAULT_BOARD, Board, get_board
 from ..target.cross import build_pil_image, run_pil, size_report
 from ..target.timing import (TRACE_SAMPLES, StepTiming, estimate, fault_records, restart_at,
                              instruction_counts, traced_counts)
+
+if TYPE_CHECKING:
+    from ..design.spec import Design
 
 __all__ = ["PilVerification", "pil_verify", "pil_sequence", "pil_scenario", "pil_bounds", "control_authority",
            "timing_figures", "PIL_BOUND", "PIL_BOUND_DOUBLE", "MIN_SAMPLES", "FLOOR_ULPS",
@@ -260,9 +264,11 @@ class PilVerification:
                 "board": self.board, "precision": self.precision, "failed": list(self.failed)}
 
 
-def pil_verify(design, scenario: Scenario, *, float_lib_dir=None, work_dir=None,
-               samples: int | None = None, board=DEFAULT_BOARD, precision: str | None = None,
-               lib_dir=None, clock_hz: float | None = None, opt: str = "-Os") -> PilVerification:
+def pil_verify(design: Design, scenario: Scenario, *, float_lib_dir: str | Path | None = None,
+               work_dir: str | Path | None = None, samples: int | None = None,
+               board: str | Board = DEFAULT_BOARD, precision: str | None = None,
+               lib_dir: str | Path | None = None, clock_hz: float | None = None,
+               opt: str = "-Os") -> PilVerification:
     """Replay a host closed-loop run on an emulated board, compare, and time the calls.
 
     Parameters

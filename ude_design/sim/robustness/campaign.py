@@ -37,18 +37,19 @@ import time
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from ... import __version__
 from ...errors import SimulationError, UdeDesignError
-from ...model.plantfile import load_plant_file, parse_plant_file, resolve_plant_source
+from ...model.plantfile import PlantFile, load_plant_file, parse_plant_file, resolve_plant_source
 from ...outdir import check_output_target, holds_only
-from ..scenario import cases_from_table, scenario_from_table
+from ..scenario import Scenario, cases_from_table, scenario_from_table
 from .context import DesignContext
 from .draws import sample_values
 from .progress import Progress
-from .spec import campaign_from_table
+from .spec import CampaignSpec, campaign_from_table
 from .stats import clopper_pearson, quantiles, wilson
 from .worker import design_chunk, ignore_sigint, simulate_chunk
 
@@ -71,11 +72,11 @@ class CampaignInterrupted(UdeDesignError, RuntimeError):
 class Prepared:
     """A campaign ready to run (everything read and checked; nothing written)."""
 
-    pf: object
+    pf: PlantFile
     plant_text: str
     source: str
-    spec: object
-    scenario: object
+    spec: CampaignSpec
+    scenario: Scenario
     base: DesignContext
     settings_hash: str
     samples_override: int | None
@@ -156,7 +157,7 @@ def _plan(prep: Prepared) -> list:
     """``[(chunk id, indices, knobs or None)]`` for the whole campaign."""
     spec = prep.spec
     n = spec.samples
-    idx = np.arange(n, dtype=np.int64)
+    idx: np.ndarray = np.arange(n, dtype=np.int64)
     if not spec.knobs:
         c = chunk_size(n)
         return [(i, idx[a:a + c], None) for i, a in enumerate(range(0, n, c))]
@@ -254,6 +255,7 @@ class _Pool:
     def __init__(self, workers: int):
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
+        ctx: mp.context.BaseContext
         try:
             ctx = mp.get_context("fork")
         except ValueError:
@@ -328,7 +330,7 @@ def _executor(workers: int, scheduler: str | None):
 
 
 # ------------------------------------------------------------------ the run
-def run_campaign(plant: str, out_dir=None, *, samples: int | None = None, seed: int | None = None,
+def run_campaign(plant: str, out_dir: str | Path | None = None, *, samples: int | None = None, seed: int | None = None,
                  workers: int = 1, scheduler: str | None = None, resume: bool = False,
                  progress: bool = False, prepared: Prepared | None = None) -> CampaignResult:
     """Run (or resume) the campaign of ``plant``'s ``[robustness]`` table into ``out_dir``.
@@ -391,7 +393,7 @@ def run_campaign(plant: str, out_dir=None, *, samples: int | None = None, seed: 
         t_exec0 = time.perf_counter()
         remote = scheduler is not None
         try:
-            jobs = []
+            jobs: list[tuple[Any, tuple[Any, Any, dict, dict | None]]] = []
             if not spec.knobs and pending:
                 idx_all = np.concatenate([p[1] for p in pending])
                 vals_all = sample_values(spec, idx_all)
@@ -404,7 +406,8 @@ def run_campaign(plant: str, out_dir=None, *, samples: int | None = None, seed: 
                     sl = slice(pos, pos + len(idx))
                     pos += len(idx)
                     vals = {k: v[sl] for k, v in vals_all.items()}
-                    lin = {k: (v[sl] if isinstance(v, np.ndarray) else v) for k, v in lin_all.items()}
+                    lin: dict | None = {k: (v[sl] if isinstance(v, np.ndarray) else v)
+                                        for k, v in lin_all.items()}
                     h = ex.submit(simulate_chunk, base.sim_payload(idx, vals, with_bytes=remote))
                     jobs.append((h, (cid, idx, vals, lin)))
             else:
@@ -419,7 +422,8 @@ def run_campaign(plant: str, out_dir=None, *, samples: int | None = None, seed: 
                 cid, idx, vals, lin = info[id(h)]
                 if "records" in res:
                     recs = res["records"]
-                else:
+                else:           # a simulate_chunk job: its linear verdicts came along
+                    assert lin is not None
                     recs = base.records(idx, vals, lin, res["raw"])
                 _save_chunk(out, prep, cid, recs)
                 done[cid] = recs

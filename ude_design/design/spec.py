@@ -192,14 +192,14 @@ class DesignSpec:
     def from_table(table: Mapping | None, where: str = "[design]") -> "DesignSpec":
         if table is not None and not isinstance(table, Mapping):
             raise DesignError(f"{where} must be a table, got {table!r}")
-        table = thaw(table or {})
-        unknown = set(table) - _KNOWN_KEYS
+        values = thaw(table or {})
+        unknown = set(values) - _KNOWN_KEYS
         if unknown:
             raise DesignError(f"{where}: unknown key(s) {sorted(unknown)}; valid: {sorted(_KNOWN_KEYS)}")
-        kw = {k: table[k] for k in ("structure", "outer", "observer", "ude", "sample_time",
-                                    "discretization", "saturation", "checks", "allow_unstable",
-                                    "reference")
-              if k in table}
+        kw = {k: values[k] for k in ("structure", "outer", "observer", "ude", "sample_time",
+                                     "discretization", "saturation", "checks", "allow_unstable",
+                                     "reference")
+              if k in values}
         if not isinstance(kw.get("allow_unstable", False), bool):
             raise DesignError(f"{where}.allow_unstable must be true or false, "
                               f"got {kw['allow_unstable']!r}")

@@ -12,6 +12,7 @@ import json
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import sympy as sp
 
@@ -24,6 +25,9 @@ from ..inert import c_text, check_c_file
 from .buildfiles import cmake_fragment, example_main
 from .graph import ControllerGraph, build_graph
 from .refgen import reference_files
+
+if TYPE_CHECKING:
+    from ..design.spec import Design
 
 __all__ = ["CLibrary", "generate_library", "write_library", "PRECISIONS", "RESTART_AT",
            "shaping_versions"]
@@ -123,7 +127,8 @@ def _facts(design, graph: ControllerGraph, precision: str) -> dict:
     }
 
 
-def generate_library(design, precision: str = "double", graph: ControllerGraph | None = None) -> CLibrary:
+def generate_library(design: Design, precision: str = "double",
+                     graph: ControllerGraph | None = None) -> CLibrary:
     """The library files of ``design`` in ``precision`` (contract: docs/c-api.md).
 
     Parameters

@@ -16,12 +16,14 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Mapping
+from typing import TYPE_CHECKING, Any, Mapping
 
 from ..errors import PlantError, PlantFileError, require
 from ..inert import check_label
-from .plant import Plant, make_plant
 from ..resources import examples_dir
+
+if TYPE_CHECKING:   # .plant imports sympy: loaded when a file is parsed, so that
+    from .plant import Plant   # resolve_plant_source (the CLI's first check) stays light
 
 __all__ = ["PlantFile", "load_plant_file", "load_plant", "parse_plant_file", "BUILTIN_PLANTS",
            "resolve_plant_source"]
@@ -166,6 +168,7 @@ def _parse(doc: Mapping, source: str) -> PlantFile:
         raise PlantFileError("plant.output_names must be a list of strings")
     description = doc.get("description", "")
     check_label(description, "'description'", error=PlantFileError, multiline=True, max_len=4000)
+    from .plant import make_plant
     plant = make_plant(
         name,
         states=_string_list(plant_t, "states"),

@@ -18,7 +18,7 @@ from concurrent.futures import ThreadPoolExecutor
 import pytest
 
 from ude_design.codegen.export import generate_library, write_library
-from ude_design.verify.fuzz import fuzz_design, fuzz_keys, fuzz_library
+from ude_design.verify.fuzz import fuzz_design, fuzz_keys, fuzz_library, fuzz_ref_library
 
 CALLS = 100_000
 pytestmark = [pytest.mark.skipif(shutil.which("gcc") is None, reason="host gcc missing"),
@@ -113,3 +113,50 @@ def test_an_unchecked_d_hat_is_found(tmp_path):
     src.write_text(src.read_text().replace(check, ""))
     r = fuzz_library(d, tmp_path / "lib", tmp_path / "fuzz", calls=CALLS)
     assert not r.passed
+
+
+# ------------------------------------------------------------------ the setpoint filter
+# The filter (<name>_ref.c) does not depend on the structure: one library per plant.
+REF_CONFIGS = [(plant, prec) for plant in ("fz_pend", "fz_mimo") for prec in ("double", "float")]
+
+
+def _ref_library(tmp, plant, precision):
+    d = fuzz_design(f"{plant}/iol/o-/applied_input")
+    lib = tmp / f"{plant}_{precision}"
+    write_library(generate_library(d, precision), lib)
+    return d, lib
+
+
+@pytest.mark.parametrize("plant, precision", REF_CONFIGS)
+def test_setpoint_filter_contract_holds_under_fuzzing(tmp_path, plant, precision):
+    d, lib = _ref_library(tmp_path, plant, precision)
+    r = fuzz_ref_library(d, lib, tmp_path / "fuzz", calls=CALLS)
+    assert r.passed, (r.failures, r.output[-3000:])
+    st = r.stats
+    assert st["calls"] == CALLS
+    for key in ("ok", "err_meas", "err_ref", "restarts", "init", "corrupted"):
+        assert st[key] > 0, key
+    # restarts beyond the overwritten states: overflowing next states were reached
+    assert st["restarts"] > st["corrupted"]
+
+
+REF_MUTATIONS = {
+    # the filter of before: an overflowing next state is not committed, ERR_NUMERIC latches
+    "latches": ("        fz_pend_ref_rest(s, w);\n        rc |= FZ_PEND_ERR_NUMERIC | FZ_PEND_RESTARTED;",
+                "        (void)fz_pend_ref_rest;\n        rc |= FZ_PEND_ERR_NUMERIC;"),
+    # the restart happens but is not reported
+    "restart flag dropped": ("rc |= FZ_PEND_ERR_NUMERIC | FZ_PEND_RESTARTED;", "rc |= FZ_PEND_ERR_NUMERIC;"),
+    # a fault not counted
+    "fault not counted": ("        s->faults += 1UL;", "        ;"),
+}
+
+
+@pytest.mark.parametrize("mutation", sorted(REF_MUTATIONS))
+def test_a_setpoint_filter_contract_hole_is_found(tmp_path, mutation):
+    d, lib = _ref_library(tmp_path, "fz_pend", "double")
+    src = lib / "fz_pend_ref.c"
+    old, new = REF_MUTATIONS[mutation]
+    assert old in src.read_text()
+    src.write_text(src.read_text().replace(old, new))
+    r = fuzz_ref_library(d, lib, tmp_path / "fuzz", calls=20_000)
+    assert not r.passed and r.failures

@@ -224,13 +224,66 @@ def test_faults(wing_rock, tmp_path):
     for _ in range(101):
         g.step([1.0])
     assert list(s.x) == list(g.state.x)                    # the held setpoint was 1.0
-    # an overflowing next state is not committed: r = 3e38 towards -3e38 in float
+    # an overflowing next state restarts the filter at rest on the setpoint:
+    # r = 3e38 towards -3e38 in float; ERR_NUMERIC | RESTARTED = 4 | 16, once
     assert f.init([3e38]) == 0
     rc, ref = f.step([-3e38])
-    assert rc == 4 and s.faults == 1 and list(s.x) == [pytest.approx(3e38, rel=1e-6), 0.0, 0.0]
-    assert np.all(np.isfinite(ref))
-    rc, _ = f.step([3e38])                                 # sane again: advances
-    assert rc == 0
+    want = [float(np.float32(-3e38)), 0.0, 0.0]
+    assert rc == 20 and s.faults == 1 and list(s.x) == want and list(ref) == want
+    rc, ref = f.step([-3e38])                              # at rest there: OK
+    assert rc == 0 and list(ref) == want and s.faults == 1
+
+
+SRV02_SETPOINT = 0.5
+
+
+@pytest.fixture(scope="module")
+def srv02():
+    return design_of(load_plant_file("srv02"))
+
+
+@pytest.mark.parametrize("precision, start", [("double", 1e308), ("float", 1e37), ("float", 3e38)])
+def test_an_overflowing_state_restarts_once_and_recovers(srv02, tmp_path, precision, start):
+    """The reproducer of the latch: init(1e308), then setpoint 0.5 (float: 1e37).
+
+    The old filter returned ERR_NUMERIC for ever with r stuck at the start. Now it
+    restarts at rest on 0.5 exactly once (ERR_NUMERIC | RESTARTED = 4 | 16), and from
+    there every step is OK with ref = (0.5, 0, 0) exactly (a filter at rest stays)."""
+    f = Filter(srv02, precision, tmp_path)
+    assert f.init([start]) == 0
+    w = float(f.np(SRV02_SETPOINT))
+    rcs, refs = [], []
+    for _ in range(5000):
+        rc, ref = f.step([SRV02_SETPOINT])
+        rcs.append(rc)
+        refs.append(ref)
+    bad = [i for i, rc in enumerate(rcs) if rc != 0]
+    assert len(bad) == 1 and rcs[bad[0]] == 20, bad[:5]
+    assert f.state.faults == 1
+    assert np.all(np.isfinite(np.array(refs)))
+    k = bad[0]
+    assert all(list(r) == [w, 0.0, 0.0] for r in refs[k:])
+    assert list(f.state.x) == [w, 0.0, 0.0] and list(f.state.r_low) == [0.0]
+
+
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_a_state_that_is_not_finite_restarts(srv02, tmp_path, precision):
+    """Memory the caller overwrote: a NaN in the state restarts it at rest on the setpoint
+    before ref is written, so ref is never NaN; a NaN setpoint then too (setpoint_last
+    overwritten) starts over at 0."""
+    f = Filter(srv02, precision, tmp_path)
+    assert f.init([0.0]) == 0
+    for _ in range(10):
+        assert f.step([1.0])[0] == 0
+    f.state.x[1] = math.nan
+    rc, ref = f.step([2.0])
+    assert rc == 20 and list(ref) == [2.0, 0.0, 0.0] and f.state.faults == 1
+    assert f.step([2.0])[0] == 0
+    f.state.r_low[0] = math.inf
+    f.state.setpoint_last[0] = math.nan
+    rc, ref = f.step([math.nan])                           # ERR_REF | ERR_NUMERIC | RESTARTED
+    assert rc == 2 | 4 | 16 and list(ref) == [0.0, 0.0, 0.0] and f.state.faults == 2
+    assert list(f.state.setpoint_last) == [0.0]
 
 
 @pytest.mark.parametrize("precision", ["float", "double"])

@@ -40,8 +40,11 @@ API (``<name>_ref.h``; every identifier starts with ``<name>_ref_`` or
 Return codes are the controller's bit flags: ``<NAME>_OK``; ``<NAME>_ERR_MEAS``
 (init: ``y0`` not finite, ``*s`` untouched); ``<NAME>_ERR_REF`` (step: a
 setpoint entry not finite; the last good setpoint is used, the fault counted);
-``<NAME>_ERR_NUMERIC`` (step: the next state would not be finite, it is not
-committed). Static memory only, no heap; the same strict flags as the library.
+``<NAME>_ERR_NUMERIC | <NAME>_RESTARTED`` (step: the next state would not be
+finite, or the state itself is not finite: the filter restarts at rest on the
+setpoint in use, as ``init`` would put it there, ``ref`` is that state and the
+fault is counted once; the filter cannot latch). Static memory only, no heap;
+the same strict flags as the library.
 """
 
 from __future__ import annotations
@@ -259,9 +262,11 @@ def _header(f: ReferenceFilter, precision: str, toolkit: str) -> str:
         " * Return codes: the controller's bit flags.",
         f" *   {NAME}_OK; {NAME}_ERR_MEAS (init: an entry of y0 is not finite; *s untouched);",
         f" *   {NAME}_ERR_REF (step: an entry of setpoint is not finite: the last good setpoint",
-        f" *   is used, the fault counted in faults); {NAME}_ERR_NUMERIC (step: the next state would not",
-        " *   be finite, e.g. a setpoint near the largest value of the precision: it is not",
-        " *   committed and the fault is counted). ref is always the current, finite state.",
+        f" *   is used, the fault counted in faults); {NAME}_ERR_NUMERIC | {NAME}_RESTARTED (step: the",
+        " *   next state would not be finite, e.g. r near the largest value of the precision and",
+        " *   the setpoint far from it, or the state itself is not finite: the filter restarts at",
+        " *   rest on the setpoint in use, r = w and derivatives 0, ref is that state, and the",
+        " *   fault is counted once; the next step goes on from there). ref is always finite.",
         " */",
         f"#ifndef {NAME}_REFGEN_H",
         f"#define {NAME}_REFGEN_H",
@@ -331,19 +336,41 @@ def _source(f: ReferenceFilter, precision: str, toolkit: str) -> str:
         f"    return {NAME}_OK;",
         "}",
         "",
+        "/* The restart: the filter at rest on w (r = w, derivatives 0), as init(w) leaves it",
+        " * but for faults. */",
+        f"static void {name}_ref_rest({name}_ref_state *s, const {R} w[])",
+        "{",
+        "    int i;",
+        f"    for (i = 0; i < {NAME}_REFGEN_NSTATE; ++i) {{",
+        f"        s->x[i] = {Z};",
+        "    }",
+    ]
+    for i, c in enumerate(f.channels):
+        out.append(f"    s->x[{NAME}_REF_{_ref_macro(c.output)}] = w[{i}];")
+    out += [
+        f"    for (i = 0; i < {NAME}_REFGEN_NSETPOINT; ++i) {{",
+        "        s->setpoint_last[i] = w[i];",
+        f"        s->r_low[i] = {Z};",
+        "    }",
+        "}",
+        "",
         f"int {name}_ref_step({name}_ref_state *s, const {R} setpoint[], {R} ref[])",
         "{",
+        f"    static const {R} zero[{NAME}_REFGEN_NSETPOINT] = {{{Z}}};",
         "    int i;",
         f"    int rc = {NAME}_OK;",
         f"    const {R} *w = setpoint;",
         f"    {R} xn[{NAME}_REFGEN_NSTATE];",
         f"    {R} lown[{NAME}_REFGEN_NSETPOINT];",
-        f"    for (i = 0; i < {NAME}_REFGEN_NSTATE; ++i) {{",
-        "        ref[i] = s->x[i];",
-        "    }",
         f"    if (!{name}_ref_finite(setpoint, {NAME}_REFGEN_NSETPOINT)) {{",
         f"        rc = {NAME}_ERR_REF;",
         "        w = s->setpoint_last;",
+        f"        if (!{name}_ref_finite(w, {NAME}_REFGEN_NSETPOINT)) {{",
+        "            w = zero;      /* setpoint_last overwritten by the caller: start over at 0 */",
+        "        }",
+        "    }",
+        f"    for (i = 0; i < {NAME}_REFGEN_NSTATE; ++i) {{",
+        "        ref[i] = s->x[i];",
         "    }",
     ]
     for i, c in enumerate(f.channels):
@@ -377,20 +404,29 @@ def _source(f: ReferenceFilter, precision: str, toolkit: str) -> str:
     out += [
         f"    if (!{name}_ref_finite(xn, {NAME}_REFGEN_NSTATE)",
         f"        || !{name}_ref_finite(lown, {NAME}_REFGEN_NSETPOINT)) {{",
-        "        s->faults += 1UL;",
-        f"        return rc | {NAME}_ERR_NUMERIC;",
+        "        /* the next state would overflow (r far from w: r' and above grow past the",
+        "         * largest value), or the state is not finite (memory the caller overwrote:",
+        "         * every entry of x and r_low enters xn or lown): restart at rest on w, and",
+        "         * ref is that state */",
+        f"        {name}_ref_rest(s, w);",
+        f"        rc |= {NAME}_ERR_NUMERIC | {NAME}_RESTARTED;",
+        f"        for (i = 0; i < {NAME}_REFGEN_NSTATE; ++i) {{",
+        "            ref[i] = s->x[i];",
+        "        }",
+        f"    }} else {{",
+        f"        for (i = 0; i < {NAME}_REFGEN_NSTATE; ++i) {{",
+        "            s->x[i] = xn[i];",
+        "        }",
+        f"        for (i = 0; i < {NAME}_REFGEN_NSETPOINT; ++i) {{",
+        "            s->r_low[i] = lown[i];",
+        "        }",
         "    }",
-        f"    for (i = 0; i < {NAME}_REFGEN_NSTATE; ++i) {{",
-        "        s->x[i] = xn[i];",
-        "    }",
-        f"    for (i = 0; i < {NAME}_REFGEN_NSETPOINT; ++i) {{",
-        "        s->r_low[i] = lown[i];",
-        "    }",
-        f"    if (rc == {NAME}_OK) {{",
+        f"    if (!(rc & {NAME}_ERR_REF)) {{",
         f"        for (i = 0; i < {NAME}_REFGEN_NSETPOINT; ++i) {{",
         "            s->setpoint_last[i] = setpoint[i];",
         "        }",
-        "    } else {",
+        "    }",
+        f"    if (rc != {NAME}_OK) {{",
         "        s->faults += 1UL;",
         "    }",
         "    return rc;",

@@ -44,7 +44,7 @@ from pathlib import Path
 
 from ..errors import BuildError
 
-__all__ = ["FuzzResult", "fuzz_library", "fuzz_designs", "fuzz_keys", "fuzz_design", "build_driver", "driver_source", "FUZZ_PLANTS",
+__all__ = ["FuzzResult", "fuzz_library", "fuzz_ref_library", "ref_driver_source", "fuzz_designs", "fuzz_keys", "fuzz_design", "build_driver", "driver_source", "FUZZ_PLANTS",
            "SANITIZE"]
 
 SANITIZE = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer"]
@@ -481,6 +481,257 @@ int main(int argc, char **argv)
 """
 
 
+_REF_DRIVER = r"""
+/* Contract fuzz of the setpoint filter (docs/setpoint-filter.md); placeholders replaced. */
+#include <float.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "@NAME@_ref.h"
+
+typedef @NAME@_real real;
+typedef @NAME@_ref_state state;
+
+#define NY @UNAME@_REFGEN_NSETPOINT
+#define NX @UNAME@_REFGEN_NSTATE
+
+#ifdef IS_FLOAT
+#define RMAX FLT_MAX
+#define RMIN FLT_MIN
+#define BIG 1e35f
+#define SUB 1.4e-45f
+#else
+#define RMAX DBL_MAX
+#define RMIN DBL_MIN
+#define BIG 1e305
+#define SUB 4.9e-324
+#endif
+
+static const int OFFS[NY] = {@OFFS@};
+static const double SP_C[NY] = {@SP_C@};
+static const double SP_W[NY] = {@SP_W@};
+
+static unsigned long long rng = 0x9E3779B97F4A7C15ULL;
+static unsigned long long rnd(void)
+{
+    rng ^= rng << 13;
+    rng ^= rng >> 7;
+    rng ^= rng << 17;
+    return rng;
+}
+static double uni(void) { return (double)(rnd() >> 11) * (1.0 / 9007199254740992.0); }
+
+static long failures = 0;
+static long calls = 0;
+static long n_ok = 0, n_meas = 0, n_ref = 0, n_restart = 0, n_init = 0, n_corrupt = 0;
+static long n_max_run = 0;
+
+static void fail(const char *what)
+{
+    failures += 1;
+    if (failures <= 20) {
+        printf("FAIL call %ld: %s\n", calls, what);
+    }
+}
+
+static int finite_n(const real *v, int n)
+{
+    int i;
+    for (i = 0; i < n; ++i) {
+        if (!isfinite(v[i])) {
+            return 0;
+        }
+    }
+    return 1;
+}
+
+/* the state at rest on w: r = w, every derivative 0, r_low 0 */
+static int at_rest_on(const state *s, const real *w)
+{
+    int i, j;
+    for (i = 0; i < NX; ++i) {
+        int is_r = 0;
+        for (j = 0; j < NY; ++j) {
+            if (OFFS[j] == i) {
+                is_r = 1;
+                if (memcmp(&s->x[i], &w[j], sizeof(real)) != 0) {
+                    return 0;
+                }
+            }
+        }
+        if (!is_r && s->x[i] != (real)0) {
+            return 0;
+        }
+    }
+    for (j = 0; j < NY; ++j) {
+        if (s->r_low[j] != (real)0) {
+            return 0;
+        }
+    }
+    return 1;
+}
+
+static real adversarial(double c, double w)
+{
+    switch (rnd() % 16) {
+    case 0: return (real)NAN;
+    case 1: return (real)INFINITY;
+    case 2: return -(real)INFINITY;
+    case 3: return RMAX;
+    case 4: return -RMAX;
+    case 5: return BIG;
+    case 6: return -BIG;
+    case 7: return SUB;
+    case 8: return -SUB;
+    case 9: return RMIN / (real)4;
+    case 10: return -(real)0.0;
+    case 11: return (real)(c + 1e6 * w * (2.0 * uni() - 1.0));
+    default: return (real)(c + w * (2.0 * uni() - 1.0));
+    }
+}
+
+/* mode 0: sane; 1: a burst (entries adversarial with probability 1/2); 2: absurd, finite */
+static void fill(real *v, int mode)
+{
+    int i;
+    for (i = 0; i < NY; ++i) {
+        if (mode == 0 || (mode == 1 && (rnd() & 1U))) {
+            v[i] = (real)(SP_C[i] + SP_W[i] * (2.0 * uni() - 1.0));
+        } else if (mode == 1) {
+            v[i] = adversarial(SP_C[i], SP_W[i]);
+        } else {
+            switch (rnd() % 4) {
+            case 0: v[i] = BIG; break;
+            case 1: v[i] = -BIG; break;
+            case 2: v[i] = RMAX; break;
+            default: v[i] = -RMAX; break;
+            }
+        }
+    }
+}
+
+int main(int argc, char **argv)
+{
+    long n_calls = argc > 1 ? atol(argv[1]) : 100000L;
+    state s, before;
+    real sp[NY], w[NY], ref[NX];
+    int mode = 0, hold = 0;
+    long phase_left = 50, run = 0;
+    int restarted_sane = 0;
+
+    if (argc > 2) {
+        rng ^= (unsigned long long)atol(argv[2]) * 0x2545F4914F6CDD1DULL;
+    }
+    memset(&s, 0, sizeof s);
+    fill(sp, 0);
+    if (@NAME@_ref_init(&s, sp) != @UNAME@_OK) {
+        printf("FAIL init on a sane setpoint\n");
+        return 1;
+    }
+    for (calls = 0; calls < n_calls; ++calls) {
+        unsigned op = (unsigned)(rnd() % 100U);
+        int rc, sane, corrupt = 0;
+        if (--phase_left <= 0) {
+            unsigned r = (unsigned)(rnd() % 10U);
+            mode = r < 6 ? 0 : (r < 9 ? 1 : 2);
+            phase_left = mode == 0 ? 1 + (long)(rnd() % 200U) : 1 + (long)(rnd() % 50U);
+        }
+        if (!hold || (rnd() % 8U) == 0U) {      /* a setpoint is often held for a while */
+            fill(sp, mode);
+        }
+        hold = (rnd() % 4U) != 0U;
+        sane = finite_n(sp, NY);
+        if (op < 2) {                           /* init */
+            n_init += 1;
+            memcpy(&before, &s, sizeof s);
+            rc = @NAME@_ref_init(&s, sp);
+            if (!sane) {
+                if (rc != @UNAME@_ERR_MEAS || memcmp(&s, &before, sizeof s) != 0) {
+                    fail("init with a non-finite y0: not ERR_MEAS, or *s touched");
+                }
+                n_meas += 1;
+            } else if (rc != @UNAME@_OK || s.faults != 0UL || !at_rest_on(&s, sp)
+                       || memcmp(s.setpoint_last, sp, sizeof sp) != 0) {
+                fail("init OK but not at rest on y0, or faults not 0");
+            }
+            restarted_sane = 0;
+            run = 0;
+            continue;
+        }
+        if (op < 4) {                           /* memory the caller overwrote */
+            n_corrupt += 1;
+            corrupt = 1;
+            if (rnd() & 1U) {
+                s.x[rnd() % NX] = (rnd() & 1U) ? (real)NAN : (real)INFINITY;
+            } else {
+                s.r_low[rnd() % NY] = -(real)INFINITY;
+            }
+        }
+        memcpy(&before, &s, sizeof s);
+        rc = @NAME@_ref_step(&s, sp, ref);
+        if (rc & ~(@UNAME@_ERR_REF | @UNAME@_ERR_NUMERIC | @UNAME@_RESTARTED)) {
+            fail("a return bit the header does not allow");
+        }
+        if (((rc & @UNAME@_ERR_REF) != 0) != !sane) {
+            fail("ERR_REF differs from the finiteness of setpoint");
+        }
+        if (((rc & @UNAME@_ERR_NUMERIC) != 0) != ((rc & @UNAME@_RESTARTED) != 0)) {
+            fail("ERR_NUMERIC without RESTARTED, or RESTARTED alone");
+        }
+        if (s.faults != before.faults + (rc != 0 ? 1UL : 0UL)) {
+            fail("faults and the return code disagree");
+        }
+        if (!finite_n(ref, NX)) {
+            fail("ref is not finite");
+        }
+        if (!finite_n(s.x, NX) || !finite_n(s.r_low, NY) || !finite_n(s.setpoint_last, NY)) {
+            fail("the committed state is not finite");
+        }
+        memcpy(w, sane ? sp : before.setpoint_last, sizeof w);
+        if (corrupt && !(rc & @UNAME@_RESTARTED)) {
+            fail("a state that is not finite was not restarted");
+        }
+        if (rc & @UNAME@_ERR_NUMERIC) {
+            run += 1;
+            if (run > 1 && !corrupt && memcmp(w, before.setpoint_last, sizeof w) == 0) {
+                fail("two numeric faults in a row on the same setpoint (the filter latches)");
+            }
+        } else {
+            run = 0;
+        }
+        if (rc & @UNAME@_RESTARTED) {
+            n_restart += 1;
+            if (!at_rest_on(&s, w) || memcmp(ref, s.x, sizeof ref) != 0) {
+                fail("a restart did not leave the filter at rest on the setpoint, ref = that state");
+            }
+        } else if (memcmp(ref, before.x, sizeof ref) != 0) {
+            fail("ref is not the state before the step");
+        }
+        if (run > n_max_run) {
+            n_max_run = run;
+        }
+        if (memcmp(s.setpoint_last, w, sizeof w) != 0) {
+            fail("setpoint_last is not the setpoint used");
+        }
+        if (restarted_sane && sane && !corrupt && rc != @UNAME@_OK) {
+            fail("a restart on a sane setpoint was not followed by OK on a sane setpoint");
+        }
+        restarted_sane = (rc & @UNAME@_RESTARTED) && mode == 0 && sane;
+        if (rc == 0) n_ok += 1;
+        if (rc & @UNAME@_ERR_REF) n_ref += 1;
+    }
+    printf("STAT calls %ld\nSTAT ok %ld\nSTAT err_meas %ld\nSTAT err_ref %ld\n",
+           calls, n_ok, n_meas, n_ref);
+    printf("STAT restarts %ld\nSTAT init %ld\nSTAT corrupted %ld\nSTAT max_numeric_run %ld\n",
+           n_restart, n_init, n_corrupt, n_max_run);
+    printf("STAT failures %ld\n", failures);
+    return failures == 0 ? 0 : 1;
+}
+"""
+
+
 @dataclass(frozen=True)
 class FuzzResult:
     """What one fuzz run found.
@@ -704,3 +955,85 @@ def fuzz_library(design, lib_dir, work_dir, *, calls: int = 100_000, seed: int =
                       structure=manifest["structure"], order=tuple(design.order),
                       realisation=manifest["realisation"], calls=int(calls), stats=stats,
                       failures=failures, returncode=proc.returncode, output=out)
+
+
+# ------------------------------------------------------------------ the setpoint filter
+def ref_driver_source(design, manifest: dict) -> str:
+    """The C text of the setpoint filter's fuzz driver (``<name>_ref.h``) for ``design``."""
+    from ..design.linear import operating_reference
+
+    name = manifest["name"]
+    r0 = [float(v) for v in operating_reference(design)]
+    offs, off = [], 0
+    for lam in design.analysis.relative_degree:
+        offs.append(off)
+        off += lam + 1
+    return (_REF_DRIVER.replace("@UNAME@", name.upper()).replace("@NAME@", name)
+            .replace("@OFFS@", ", ".join(str(o) for o in offs))
+            .replace("@SP_C@", _nums([r0[o] for o in offs]))
+            .replace("@SP_W@", _nums([1.0] * len(offs))))
+
+
+def fuzz_ref_library(design, lib_dir, work_dir, *, calls: int = 100_000, seed: int = 0,
+                     timeout: float = 600.0) -> FuzzResult:
+    """Build and run the fuzz of the setpoint filter ``<name>_ref.c`` of one library.
+
+    The driver calls ``<name>_ref_init`` and ``<name>_ref_step`` ``calls`` times with
+    the adversarial values of :func:`fuzz_library` (NaN, +-Inf, +-the largest value,
+    +-1e35 or +-1e305, subnormals, -0.0, in bursts, setpoints held for a while), and
+    overwrites the state with NaN or Inf now and then. After every call it checks
+    docs/setpoint-filter.md: ERR_MEAS from ``init`` exactly for a non-finite ``y0``
+    (``*s`` untouched), an OK ``init`` at rest on ``y0``; ERR_REF from ``step``
+    exactly for a non-finite setpoint; ERR_NUMERIC always with RESTARTED, a restart
+    leaving the filter at rest on the setpoint in use with ``ref`` that state, a
+    state that is not finite always restarted; otherwise ``ref`` the state before
+    the step; ``faults`` + 1 exactly on a non-OK return; ``ref`` and the state always
+    finite; ``setpoint_last`` the setpoint used; never two restarts in a row on one
+    setpoint (the filter cannot latch), and OK after a restart on a sane setpoint.
+
+    Parameters
+    ----------
+    design : Design
+    lib_dir : path-like
+        The generated library (``<name>_ref.c`` and ``<name>.h`` in it).
+    work_dir : path-like
+    calls, seed, timeout : int, int, float
+        As for :func:`fuzz_library`.
+
+    Returns
+    -------
+    FuzzResult
+        ``structure`` is ``"setpoint_filter"``.
+
+    Raises
+    ------
+    BuildError
+        No host gcc, or the driver did not build.
+    """
+    cc = shutil.which("gcc")
+    if cc is None:
+        raise BuildError("no host gcc; the fuzz needs gcc with AddressSanitizer and UBSan")
+    lib_dir, work = Path(lib_dir), Path(work_dir)
+    work.mkdir(parents=True, exist_ok=True)
+    manifest = json.loads((lib_dir / "manifest.json").read_text())
+    name = manifest["name"]
+    drv = work / f"{name}_ref_fuzz.c"
+    drv.write_text(ref_driver_source(design, manifest))
+    exe = work / f"{name}_ref_fuzz"
+    defines = ["-DIS_FLOAT"] if manifest["precision"] == "float" else []
+    cmd = [cc, *_STRICT, "-O0", "-g", *SANITIZE, *defines, "-I", str(lib_dir), str(drv),
+           str(lib_dir / f"{name}_ref.c"), "-o", str(exe), "-lm"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        first = (proc.stderr.strip().splitlines() or ["(no output)"])[0]
+        raise BuildError(f"building the setpoint-filter fuzz driver of {name} failed: {first}")
+    proc = subprocess.run([str(exe), str(int(calls)), str(int(seed))], capture_output=True,
+                          text=True, timeout=timeout,
+                          env={"ASAN_OPTIONS": "detect_leaks=0", "UBSAN_OPTIONS": "print_stacktrace=1",
+                               "PATH": "/usr/bin:/bin"})
+    stats = {m.group(1): int(m.group(2)) for m in re.finditer(r"^STAT (\w+) (-?\d+)$", proc.stdout, re.M)}
+    failures = tuple(line for line in proc.stdout.splitlines() if line.startswith("FAIL"))
+    return FuzzResult(name=name, precision=manifest["precision"], structure="setpoint_filter",
+                      order=tuple(design.order), realisation=manifest["realisation"],
+                      calls=int(calls), stats=stats, failures=failures,
+                      returncode=proc.returncode, output=proc.stdout + proc.stderr)

@@ -32,19 +32,38 @@ int srv02_ref_init(srv02_ref_state *s, const srv02_real y0[])
     return SRV02_OK;
 }
 
+/* The restart: the filter at rest on w (r = w, derivatives 0), as init(w) leaves it
+ * but for faults. */
+static void srv02_ref_rest(srv02_ref_state *s, const srv02_real w[])
+{
+    int i;
+    for (i = 0; i < SRV02_REFGEN_NSTATE; ++i) {
+        s->x[i] = 0.0;
+    }
+    s->x[SRV02_REF_THETA] = w[0];
+    for (i = 0; i < SRV02_REFGEN_NSETPOINT; ++i) {
+        s->setpoint_last[i] = w[i];
+        s->r_low[i] = 0.0;
+    }
+}
+
 int srv02_ref_step(srv02_ref_state *s, const srv02_real setpoint[], srv02_real ref[])
 {
+    static const srv02_real zero[SRV02_REFGEN_NSETPOINT] = {0.0};
     int i;
     int rc = SRV02_OK;
     const srv02_real *w = setpoint;
     srv02_real xn[SRV02_REFGEN_NSTATE];
     srv02_real lown[SRV02_REFGEN_NSETPOINT];
-    for (i = 0; i < SRV02_REFGEN_NSTATE; ++i) {
-        ref[i] = s->x[i];
-    }
     if (!srv02_ref_finite(setpoint, SRV02_REFGEN_NSETPOINT)) {
         rc = SRV02_ERR_REF;
         w = s->setpoint_last;
+        if (!srv02_ref_finite(w, SRV02_REFGEN_NSETPOINT)) {
+            w = zero;      /* setpoint_last overwritten by the caller: start over at 0 */
+        }
+    }
+    for (i = 0; i < SRV02_REFGEN_NSTATE; ++i) {
+        ref[i] = s->x[i];
     }
     {   /* theta: x+ = Ad x + Bd w = x + (Ad - I)(x - w e_0) */
         const srv02_real e = (s->x[0] - w[0]) + s->r_low[0];
@@ -65,20 +84,29 @@ int srv02_ref_step(srv02_ref_state *s, const srv02_real setpoint[], srv02_real r
     }
     if (!srv02_ref_finite(xn, SRV02_REFGEN_NSTATE)
         || !srv02_ref_finite(lown, SRV02_REFGEN_NSETPOINT)) {
-        s->faults += 1UL;
-        return rc | SRV02_ERR_NUMERIC;
+        /* the next state would overflow (r far from w: r' and above grow past the
+         * largest value), or the state is not finite (memory the caller overwrote:
+         * every entry of x and r_low enters xn or lown): restart at rest on w, and
+         * ref is that state */
+        srv02_ref_rest(s, w);
+        rc |= SRV02_ERR_NUMERIC | SRV02_RESTARTED;
+        for (i = 0; i < SRV02_REFGEN_NSTATE; ++i) {
+            ref[i] = s->x[i];
+        }
+    } else {
+        for (i = 0; i < SRV02_REFGEN_NSTATE; ++i) {
+            s->x[i] = xn[i];
+        }
+        for (i = 0; i < SRV02_REFGEN_NSETPOINT; ++i) {
+            s->r_low[i] = lown[i];
+        }
     }
-    for (i = 0; i < SRV02_REFGEN_NSTATE; ++i) {
-        s->x[i] = xn[i];
-    }
-    for (i = 0; i < SRV02_REFGEN_NSETPOINT; ++i) {
-        s->r_low[i] = lown[i];
-    }
-    if (rc == SRV02_OK) {
+    if (!(rc & SRV02_ERR_REF)) {
         for (i = 0; i < SRV02_REFGEN_NSETPOINT; ++i) {
             s->setpoint_last[i] = setpoint[i];
         }
-    } else {
+    }
+    if (rc != SRV02_OK) {
         s->faults += 1UL;
     }
     return rc;

@@ -19,9 +19,11 @@
  * Return codes: the controller's bit flags.
  *   SRV02_OK; SRV02_ERR_MEAS (init: an entry of y0 is not finite; *s untouched);
  *   SRV02_ERR_REF (step: an entry of setpoint is not finite: the last good setpoint
- *   is used, the fault counted in faults); SRV02_ERR_NUMERIC (step: the next state would not
- *   be finite, e.g. a setpoint near the largest value of the precision: it is not
- *   committed and the fault is counted). ref is always the current, finite state.
+ *   is used, the fault counted in faults); SRV02_ERR_NUMERIC | SRV02_RESTARTED (step: the
+ *   next state would not be finite, e.g. r near the largest value of the precision and
+ *   the setpoint far from it, or the state itself is not finite: the filter restarts at
+ *   rest on the setpoint in use, r = w and derivatives 0, ref is that state, and the
+ *   fault is counted once; the next step goes on from there). ref is always finite.
  */
 #ifndef SRV02_REFGEN_H
 #define SRV02_REFGEN_H

@@ -32,19 +32,38 @@ int wing_rock_ref_init(wing_rock_ref_state *s, const wing_rock_real y0[])
     return WING_ROCK_OK;
 }
 
+/* The restart: the filter at rest on w (r = w, derivatives 0), as init(w) leaves it
+ * but for faults. */
+static void wing_rock_ref_rest(wing_rock_ref_state *s, const wing_rock_real w[])
+{
+    int i;
+    for (i = 0; i < WING_ROCK_REFGEN_NSTATE; ++i) {
+        s->x[i] = 0.0f;
+    }
+    s->x[WING_ROCK_REF_PHI] = w[0];
+    for (i = 0; i < WING_ROCK_REFGEN_NSETPOINT; ++i) {
+        s->setpoint_last[i] = w[i];
+        s->r_low[i] = 0.0f;
+    }
+}
+
 int wing_rock_ref_step(wing_rock_ref_state *s, const wing_rock_real setpoint[], wing_rock_real ref[])
 {
+    static const wing_rock_real zero[WING_ROCK_REFGEN_NSETPOINT] = {0.0f};
     int i;
     int rc = WING_ROCK_OK;
     const wing_rock_real *w = setpoint;
     wing_rock_real xn[WING_ROCK_REFGEN_NSTATE];
     wing_rock_real lown[WING_ROCK_REFGEN_NSETPOINT];
-    for (i = 0; i < WING_ROCK_REFGEN_NSTATE; ++i) {
-        ref[i] = s->x[i];
-    }
     if (!wing_rock_ref_finite(setpoint, WING_ROCK_REFGEN_NSETPOINT)) {
         rc = WING_ROCK_ERR_REF;
         w = s->setpoint_last;
+        if (!wing_rock_ref_finite(w, WING_ROCK_REFGEN_NSETPOINT)) {
+            w = zero;      /* setpoint_last overwritten by the caller: start over at 0 */
+        }
+    }
+    for (i = 0; i < WING_ROCK_REFGEN_NSTATE; ++i) {
+        ref[i] = s->x[i];
     }
     {   /* phi: x+ = Ad x + Bd w = x + (Ad - I)(x - w e_0) */
         const wing_rock_real e = (s->x[0] - w[0]) + s->r_low[0];
@@ -65,20 +84,29 @@ int wing_rock_ref_step(wing_rock_ref_state *s, const wing_rock_real setpoint[], 
     }
     if (!wing_rock_ref_finite(xn, WING_ROCK_REFGEN_NSTATE)
         || !wing_rock_ref_finite(lown, WING_ROCK_REFGEN_NSETPOINT)) {
-        s->faults += 1UL;
-        return rc | WING_ROCK_ERR_NUMERIC;
+        /* the next state would overflow (r far from w: r' and above grow past the
+         * largest value), or the state is not finite (memory the caller overwrote:
+         * every entry of x and r_low enters xn or lown): restart at rest on w, and
+         * ref is that state */
+        wing_rock_ref_rest(s, w);
+        rc |= WING_ROCK_ERR_NUMERIC | WING_ROCK_RESTARTED;
+        for (i = 0; i < WING_ROCK_REFGEN_NSTATE; ++i) {
+            ref[i] = s->x[i];
+        }
+    } else {
+        for (i = 0; i < WING_ROCK_REFGEN_NSTATE; ++i) {
+            s->x[i] = xn[i];
+        }
+        for (i = 0; i < WING_ROCK_REFGEN_NSETPOINT; ++i) {
+            s->r_low[i] = lown[i];
+        }
     }
-    for (i = 0; i < WING_ROCK_REFGEN_NSTATE; ++i) {
-        s->x[i] = xn[i];
-    }
-    for (i = 0; i < WING_ROCK_REFGEN_NSETPOINT; ++i) {
-        s->r_low[i] = lown[i];
-    }
-    if (rc == WING_ROCK_OK) {
+    if (!(rc & WING_ROCK_ERR_REF)) {
         for (i = 0; i < WING_ROCK_REFGEN_NSETPOINT; ++i) {
             s->setpoint_last[i] = setpoint[i];
         }
-    } else {
+    }
+    if (rc != WING_ROCK_OK) {
         s->faults += 1UL;
     }
     return rc;

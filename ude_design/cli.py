@@ -507,7 +507,7 @@ def _cmd_target(args) -> int:
 
 def _cmd_robustness(args) -> int:
     from .errors import SimulationError
-    from .report.robustness import answer_lines, write_report
+    from .report.robustness import answer_lines
     from .sim.robustness.campaign import CampaignInterrupted, run_campaign
 
     def count(text, option, lo):
@@ -525,11 +525,11 @@ def _cmd_robustness(args) -> int:
         res = run_campaign(args.plant, args.output, samples=count(args.samples, "--samples", 1),
                            seed=count(args.seed, "--seed", 0), workers=workers,
                            scheduler=args.scheduler, resume=args.resume,
-                           progress=sys.stderr.isatty() and not args.json)
+                           progress=sys.stderr.isatty() and not args.json, report=True)
     except CampaignInterrupted as exc:
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 130 if exc.signal_interrupt else 1
-    files = write_report(res)
+    files = res.report_files
     sm = res.summary
     if args.json:
         _print_json(sm)

@@ -35,6 +35,7 @@ naming the path, never a bare ``OSError``.
 
 from __future__ import annotations
 
+import errno
 import fnmatch
 import os
 import shutil
@@ -45,11 +46,34 @@ from typing import Callable, Iterator
 
 from .errors import OutputError
 
-__all__ = ["output_folder", "check_output_target", "holds_only"]
+__all__ = ["output_folder", "check_output_target", "holds_only", "write_failure", "WRITE_ERRNOS"]
+
+#: ``errno`` values of a write that failed for want of room or of a writable medium (a
+#: full disk, a quota, a file too large, a read-only or failing file system): an
+#: :class:`~ude_design.errors.OutputError` in one line, never a traceback.
+WRITE_ERRNOS = frozenset(getattr(errno, name) for name in
+                         ("ENOSPC", "EDQUOT", "EFBIG", "EROFS", "EIO")
+                         if hasattr(errno, name))
 
 
 def _why(exc: OSError) -> str:
     return exc.strerror or exc.__class__.__name__
+
+
+def write_failure(exc: OSError, path, tmp=None) -> OutputError:
+    """The one-line :class:`OutputError` of a write to ``path`` that failed with ``exc``.
+
+    Names the file the system names (``exc.filename``; one under the temporary folder
+    ``tmp`` by its place in ``path``) or else ``path``, the reason and its errno name:
+    ``cannot write out/x.json (No space left on device, ENOSPC)``."""
+    code = errno.errorcode.get(exc.errno) if isinstance(exc.errno, int) else None
+    where = exc.filename if exc.filename else path
+    if tmp is not None and exc.filename:
+        try:
+            where = Path(path) / Path(os.fsdecode(exc.filename)).relative_to(tmp)
+        except (TypeError, ValueError):
+            pass
+    return OutputError(f"cannot write {where} ({_why(exc)}{', ' + code if code else ''})")
 
 
 def check_output_target(target: str | Path, *, ours: Callable[[Path], bool] | None = None,
@@ -182,7 +206,7 @@ def output_folder(target: str | Path, *, ours: Callable[[Path], bool] | None = N
         raise OutputError(f"output folder {path} cannot be created ({_why(exc)})") from None
     try:
         yield tmp
-    except BaseException:
+    except BaseException as exc:
         if keep_on_failure:
             try:
                 _commit(tmp, path, force)
@@ -191,6 +215,8 @@ def output_folder(target: str | Path, *, ours: Callable[[Path], bool] | None = N
         shutil.rmtree(tmp, ignore_errors=True)
         if not keep_on_failure:
             _remove_created(created)
+        if isinstance(exc, OSError) and exc.errno in WRITE_ERRNOS:
+            raise write_failure(exc, path, tmp) from None      # a full disk: one line
         raise
     try:
         _commit(tmp, path, force)

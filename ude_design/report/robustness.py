@@ -319,8 +319,10 @@ def write_report(result, out_dir: str | Path | None = None) -> list:
     paths = []
     for key, fig, _ in figs:
         p = out / f"{name}_robustness_{key}.png"
-        fig.savefig(p, dpi=90)
-        plt.close(fig)
+        try:
+            _atomic(p, lambda tmp, fig=fig: fig.savefig(tmp, dpi=90, format="png"))
+        finally:
+            plt.close(fig)
         paths.append(p)
     dis = sm["disagreements"]
     q = sm["quantiles"]
@@ -383,8 +385,27 @@ def write_report(result, out_dir: str | Path | None = None) -> list:
                  if "design_points" in sm else "") + ".",
               f"- Records: `robustness.json` (settings hash {sm['settings_hash'][:12]}).", ""]
     rp = out / "report.md"
-    rp.write_text("\n".join(lines) + "\n")
+    text = "\n".join(lines) + "\n"
+    _atomic(rp, lambda tmp: tmp.write_text(text))
     return [rp, *paths]
+
+
+def _atomic(path: Path, write) -> None:
+    """``write(tmp)`` into a temporary file beside ``path``, then rename it into place. A
+    write that fails (a full disk) removes the temporary file and is an ``OutputError``."""
+    import os
+
+    from ..outdir import write_failure
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        write(tmp)
+        tmp.replace(path)
+    except OSError as exc:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        raise write_failure(exc, path) from None
 
 
 def _legend(ax, **kw) -> None:

@@ -28,10 +28,12 @@ hash differs. Records hold no timings, so runs with the same seed compare equal.
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import math
 import os
+import re
 import shutil
 import time
 import tomllib
@@ -41,22 +43,30 @@ from pathlib import Path
 import numpy as np
 
 from ... import __version__
-from ...errors import SimulationError, UdeDesignError
+from ...errors import OutputError, SimulationError, UdeDesignError
 from ...model.plantfile import load_plant_file, parse_plant_file, resolve_plant_source
-from ...outdir import check_output_target, holds_only
+from ...outdir import check_output_target, holds_only, write_failure
 from ..scenario import cases_from_table, scenario_from_table
 from .context import DesignContext
 from .draws import sample_values
 from .progress import Progress
 from .spec import campaign_from_table
 from .stats import clopper_pearson, quantiles, wilson
-from .worker import design_chunk, ignore_sigint, simulate_chunk
+from .worker import design_chunk, simulate_chunk, worker_init
 
 __all__ = ["run_campaign", "prepare_campaign", "CampaignResult", "CampaignInterrupted",
-           "load_context", "chunk_size", "FORMAT"]
+           "load_context", "chunk_size", "chunk_hash", "max_workers", "FORMAT",
+           "CONNECT_TIMEOUT"]
 
 #: Version of the checkpoint and record format (part of the settings' hash).
-FORMAT = 1
+#: 2: every chunk carries the hash of its records (:func:`chunk_hash`).
+FORMAT = 2
+
+#: Seconds to reach a ``tcp://`` Dask scheduler and hear it answer as one.
+CONNECT_TIMEOUT = 10.0
+
+#: Local worker processes per CPU this process may run on (:func:`max_workers`).
+WORKERS_PER_CPU = 4
 
 
 class CampaignInterrupted(UdeDesignError, RuntimeError):
@@ -92,6 +102,7 @@ class CampaignResult:
     samples: list
     boundary: dict | None
     worst: dict | None = field(default=None, repr=False)
+    report_files: list = field(default_factory=list)
 
 
 _ANALYSES: dict = {}
@@ -183,46 +194,153 @@ def _ours(folder: Path) -> bool:
             and holds_only(folder, ("robustness.json", "report.md", "*_robustness_*.png", "checkpoint")))
 
 
-def _write_json(path: Path, obj) -> None:
+def _write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` atomically (a temporary file beside it, then a rename).
+
+    A failed write (a full disk, a quota, a read-only file system) removes the
+    temporary file and raises :class:`OutputError` naming ``path``."""
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(obj, allow_nan=False, separators=(",", ":")) + "\n")
-    tmp.replace(path)
+    try:
+        tmp.write_text(text)
+        tmp.replace(path)
+    except OSError as exc:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        raise write_failure(exc, path) from None
 
 
-def _open_checkpoint(out: Path, prep: Prepared, nchunks: int, resume: bool) -> dict:
-    """Finished chunks ``{id: records}`` (resume), after checking the settings' hash."""
+def _write_json(path: Path, obj) -> None:
+    _write_text(path, json.dumps(obj, allow_nan=False, separators=(",", ":")) + "\n")
+
+
+def chunk_hash(settings_hash: str, cid: int, records: list) -> str:
+    """SHA-256 of a chunk's records, bound to the campaign's settings and the chunk's id.
+
+    The records are hashed in their canonical JSON form (sorted keys, no spaces),
+    which a JSON round trip leaves unchanged, so the hash of a chunk read back
+    equals the hash it was written with unless its content was changed."""
+    text = json.dumps({"settings_hash": settings_hash, "chunk": int(cid), "records": records},
+                      sort_keys=True, allow_nan=False, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+_META_KEYS = {"settings_hash": str, "chunks": int, "complete": bool}
+_CHUNK_NAME = re.compile(r"chunk-(\d{5})\.json")
+
+
+def _read_meta(meta_path: Path) -> dict:
+    """``checkpoint/campaign.json``, refused in one line when it is not one."""
+    def bad(why):
+        return SimulationError(
+            f"checkpoint file {meta_path} is not a campaign's checkpoint ({why}); remove "
+            f"{meta_path.parent} to start afresh, or choose another -o folder")
+    try:
+        meta = json.loads(meta_path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise bad(f"it cannot be read: {exc.strerror or exc.__class__.__name__}") from None
+    except ValueError:
+        raise bad("not valid JSON") from None
+    if not isinstance(meta, dict):
+        raise bad(f"a JSON {type(meta).__name__ if meta is not None else 'null'}, "
+                  "not an object")
+    for key, kind in _META_KEYS.items():
+        if key not in meta:
+            raise bad(f"no {key!r}")
+        v = meta[key]
+        if not isinstance(v, kind) or (kind is int and isinstance(v, bool)):
+            raise bad(f"{key!r} is not a {kind.__name__}")
+    return meta
+
+
+def _read_chunk(path: Path, prep: Prepared, plan_idx: dict) -> tuple[int, list]:
+    """One finished chunk ``(id, records)``, checked against this campaign: its name, shape,
+    settings' hash, sample indices and the hash of its records; refused in one line
+    naming the file when any differs."""
+    def bad(why):
+        return SimulationError(
+            f"--resume: checkpoint file {path} does not match this campaign ({why}); remove it "
+            "to run its samples again")
+    m = _CHUNK_NAME.fullmatch(path.name)
+    if m is None:
+        raise bad("not a chunk-NNNNN.json name")
+    try:
+        body = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise bad(f"it cannot be read: {exc.strerror or exc.__class__.__name__}") from None
+    except ValueError:
+        raise bad("not valid JSON") from None
+    if not isinstance(body, dict):
+        raise bad(f"a JSON {type(body).__name__ if body is not None else 'null'}, not an object")
+    for key in ("settings_hash", "chunk", "records", "sha256"):
+        if key not in body:
+            raise bad(f"no {key!r}")
+    cid = body["chunk"]
+    if isinstance(cid, bool) or not isinstance(cid, int) or cid != int(m.group(1)):
+        raise bad(f"'chunk' is {cid!r}, the file name says {int(m.group(1))}")
+    if body["settings_hash"] != prep.settings_hash:
+        raise bad(f"settings hash {str(body['settings_hash'])[:12]} there, "
+                  f"{prep.settings_hash[:12]} here")
+    if cid not in plan_idx:
+        raise bad(f"this campaign has no chunk {cid}")
+    recs = body["records"]
+    if not isinstance(recs, list) or not all(isinstance(r, dict) for r in recs):
+        raise bad("'records' is not a list of records")
+    got = [r.get("index") for r in recs]
+    if got != plan_idx[cid]:
+        raise bad("its records are not the samples of that chunk")
+    try:
+        h = chunk_hash(prep.settings_hash, cid, recs)
+    except ValueError:
+        raise bad("its records hold values JSON does not allow") from None
+    if body["sha256"] != h:
+        raise bad("its records differ from what was written (their hash does not match)")
+    return cid, recs
+
+
+def _open_checkpoint(out: Path, prep: Prepared, plan: list, resume: bool) -> dict:
+    """Finished chunks ``{id: records}`` (resume), after checking the settings' hash and
+    every chunk (:func:`_read_chunk`)."""
     cdir = _ckpt_dir(out)
     meta_path = cdir / "campaign.json"
+    nchunks = len(plan)
     done: dict = {}
     if meta_path.is_file():
-        try:
-            meta = json.loads(meta_path.read_text())
-        except (OSError, ValueError):
-            meta = {}
+        meta = _read_meta(meta_path)
         if resume:
-            if meta.get("settings_hash") != prep.settings_hash:
+            if meta["settings_hash"] != prep.settings_hash:
                 raise SimulationError(
                     f"--resume: the settings of the campaign in {out} differ from these (settings "
-                    f"hash {str(meta.get('settings_hash'))[:12]} there, {prep.settings_hash[:12]} "
+                    f"hash {meta['settings_hash'][:12]} there, {prep.settings_hash[:12]} "
                     "here); run without --resume or use another -o folder")
-            for p in sorted(cdir.glob("chunk-*.json")):
+            if meta["chunks"] != nchunks:
+                raise SimulationError(
+                    f"--resume: checkpoint file {meta_path} counts {meta['chunks']} chunks, this "
+                    f"campaign has {nchunks}; run without --resume or use another -o folder")
+            plan_idx = {cid: [int(i) for i in idx] for cid, idx, _ in plan}
+            for p in cdir.glob(".*.tmp"):       # left by a write that was killed (the lock is ours)
                 try:
-                    body = json.loads(p.read_text())
-                except (OSError, ValueError):
-                    continue        # a chunk cut short by a kill: done again
-                if body.get("settings_hash") == prep.settings_hash:
-                    done[int(body["chunk"])] = body["records"]
-        elif not meta.get("complete", False):
+                    p.unlink()
+                except OSError:
+                    pass
+            for p in sorted(cdir.glob("chunk-*.json")):
+                cid, recs = _read_chunk(p, prep, plan_idx)
+                done[cid] = recs
+        elif not meta["complete"]:
             raise SimulationError(
                 f"{out} holds an unfinished campaign ({len(list(cdir.glob('chunk-*.json')))} of "
-                f"{meta.get('chunks', '?')} chunks); continue it with --resume, or remove {cdir}")
+                f"{meta['chunks']} chunks); continue it with --resume, or remove {cdir}")
     if not done:
-        if cdir.exists():
-            shutil.rmtree(cdir)
-        for old in [out / "robustness.json", out / "report.md", *out.glob("*_robustness_*.png")]:
-            if old.is_file():
-                old.unlink()
-        cdir.mkdir(parents=True)
+        try:
+            if cdir.exists():
+                shutil.rmtree(cdir)
+            for old in [out / "robustness.json", out / "report.md", *out.glob("*_robustness_*.png")]:
+                if old.is_file():
+                    old.unlink()
+            cdir.mkdir(parents=True)
+        except OSError as exc:
+            raise write_failure(exc, cdir) from None
     _write_json(meta_path, {"settings_hash": prep.settings_hash, "chunks": nchunks,
                             "complete": False, "spec": prep.spec.to_dict()})
     return done
@@ -230,7 +348,88 @@ def _open_checkpoint(out: Path, prep: Prepared, nchunks: int, resume: bool) -> d
 
 def _save_chunk(out: Path, prep: Prepared, cid: int, records: list) -> None:
     _write_json(_ckpt_dir(out) / f"chunk-{cid:05d}.json",
-                {"settings_hash": prep.settings_hash, "chunk": cid, "records": records})
+                {"settings_hash": prep.settings_hash, "chunk": cid, "records": records,
+                 "sha256": chunk_hash(prep.settings_hash, cid, records)})
+
+
+def _clean_temporaries(out: Path) -> None:
+    """Remove the temporary files of this process's writes (``.NAME.PID.tmp``)."""
+    pid = os.getpid()
+    for d in (out, _ckpt_dir(out)):
+        try:
+            for p in d.glob(f".*.{pid}.tmp"):
+                p.unlink()
+        except OSError:
+            pass
+
+
+# ------------------------------------------------------------------ one campaign per folder
+class _FolderLock:
+    """An exclusive ``flock`` on the output folder itself, for the campaign's lifetime.
+
+    Two campaigns on one ``-o`` at once would remove each other's checkpoint; the
+    second is refused in one line instead. The lock is on the folder (no lock file
+    is left behind) and goes with the process, however it ends."""
+
+    def __init__(self, out: Path):
+        self.out = out
+        self.fd = None
+
+    def __enter__(self):
+        try:
+            import fcntl
+        except ImportError:         # not POSIX: no lock
+            return self
+        try:
+            fd = os.open(self.out, os.O_RDONLY)
+        except OSError as exc:
+            raise write_failure(exc, self.out) from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            os.close(fd)
+            if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise OutputError(
+                    f"output folder {self.out} is in use by another campaign running now; wait "
+                    "for it to end, or choose another -o folder") from None
+            return self             # a file system without flock: no lock
+        self.fd = fd
+        return self
+
+    def __exit__(self, *exc):
+        if self.fd is not None:
+            os.close(self.fd)       # releases the lock
+            self.fd = None
+        return False
+
+
+def max_workers() -> tuple[int, str]:
+    """The most local worker processes a campaign may start, and why that many.
+
+    :data:`WORKERS_PER_CPU` per CPU this process may run on (``os.sched_getaffinity``
+    where there is one), and at most half the processes the user may still start
+    (``RLIMIT_NPROC``) when that is lower.
+
+    Returns
+    -------
+    (int, str)
+        The limit, and the reason for the message that refuses a higher count.
+    """
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cpus = os.cpu_count() or 1
+    cpus = max(cpus, 1)
+    limit = WORKERS_PER_CPU * cpus
+    why = f"{WORKERS_PER_CPU} per CPU, {cpus} CPU{'s' if cpus != 1 else ''} available to this process"
+    try:
+        import resource
+        soft, _ = resource.getrlimit(resource.RLIMIT_NPROC)
+        if soft != resource.RLIM_INFINITY and 0 < soft // 2 < limit:
+            limit, why = soft // 2, f"half the process limit RLIMIT_NPROC = {soft}"
+    except (ImportError, AttributeError, OSError, ValueError):
+        pass
+    return limit, why
 
 
 # ------------------------------------------------------------------ executors
@@ -258,7 +457,8 @@ class _Pool:
             ctx = mp.get_context("fork")
         except ValueError:
             ctx = mp.get_context("spawn")
-        self.ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=ignore_sigint)
+        self.ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
+                                      initializer=worker_init, initargs=(os.getpid(),))
 
     def submit(self, fn, payload):
         return self.ex.submit(fn, payload)
@@ -296,9 +496,10 @@ class _Dask:
                 self.cluster.close()        # its worker processes would outlive the command
                 raise
         else:
+            _probe_scheduler(scheduler, CONNECT_TIMEOUT)
             try:
-                self.client = Client(scheduler, timeout=10)
-            except OSError as exc:
+                self.client = Client(scheduler, timeout=CONNECT_TIMEOUT)
+            except (OSError, TimeoutError) as exc:
                 raise SimulationError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
 
     def submit(self, fn, payload):
@@ -317,6 +518,48 @@ class _Dask:
                 self.cluster.close()
 
 
+def _probe_scheduler(address: str, timeout: float) -> None:
+    """Check that ``address`` answers as a Dask scheduler within ``timeout`` seconds.
+
+    ``distributed.Client`` waits for ever on a listener that accepts and never
+    answers (another service, a stuck process), and gives a traceback on one that
+    answers something else (an HTTP server). This asks the address for its identity
+    over Dask's own protocol, on a separate event loop, bounded in time.
+
+    Raises
+    ------
+    SimulationError
+        Nothing listens, nothing answers in time, or what answers is not a scheduler.
+    """
+    import asyncio
+
+    async def ask():
+        from distributed.comm import connect
+        comm = await connect(address, timeout=timeout)
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            return await comm.read()
+        finally:
+            comm.abort()
+
+    try:
+        ident = asyncio.run(asyncio.wait_for(ask(), timeout))
+    except (asyncio.TimeoutError, TimeoutError):
+        raise SimulationError(
+            f"--scheduler {address}: cannot connect (no Dask scheduler answered within "
+            f"{timeout:g} s: nothing listens there, or another service does)") from None
+    except Exception as exc:        # a refused handshake, a closed comm, garbage: one line
+        why = " ".join(str(exc).split()) or exc.__class__.__name__
+        raise SimulationError(
+            f"--scheduler {address}: cannot connect (what answers is not a Dask scheduler: "
+            f"{why[:200]})") from None
+    kind = ident.get("type") if isinstance(ident, dict) else None
+    if kind != "Scheduler":
+        raise SimulationError(
+            f"--scheduler {address}: cannot connect (what answers is not a Dask scheduler"
+            + (f" but a {kind}" if isinstance(kind, str) else "") + ")")
+
+
 def _executor(workers: int, scheduler: str | None):
     if scheduler is not None:
         if scheduler != "dask" and not scheduler.startswith("tcp://"):
@@ -330,7 +573,8 @@ def _executor(workers: int, scheduler: str | None):
 # ------------------------------------------------------------------ the run
 def run_campaign(plant: str, out_dir=None, *, samples: int | None = None, seed: int | None = None,
                  workers: int = 1, scheduler: str | None = None, resume: bool = False,
-                 progress: bool = False, prepared: Prepared | None = None) -> CampaignResult:
+                 progress: bool = False, prepared: Prepared | None = None,
+                 report: bool = False) -> CampaignResult:
     """Run (or resume) the campaign of ``plant``'s ``[robustness]`` table into ``out_dir``.
 
     Parameters
@@ -350,6 +594,9 @@ def run_campaign(plant: str, out_dir=None, *, samples: int | None = None, seed: 
         Draw a progress bar on stderr.
     prepared : Prepared, optional
         A campaign already prepared by :func:`prepare_campaign` (skips preparing it again).
+    report : bool
+        Also write ``report.md`` and the figures (:func:`ude_design.report.robustness.write_report`)
+        while the folder is still locked; their paths are in ``CampaignResult.report_files``.
 
     Returns
     -------
@@ -358,7 +605,12 @@ def run_campaign(plant: str, out_dir=None, *, samples: int | None = None, seed: 
     Raises
     ------
     UdeDesignError
-        Bad input (before anything is written).
+        Bad input (before anything is written); a worker count above :func:`max_workers`;
+        a ``tcp://`` scheduler that does not answer as one within :data:`CONNECT_TIMEOUT`;
+        a checkpoint that does not match (``resume``).
+    OutputError
+        Another campaign is running on ``out_dir`` now; a write failed (a full disk): the
+        temporary file is removed, the finished chunks are kept.
     CampaignInterrupted
         Ctrl-C or a dead worker; the finished chunks stay in ``out_dir/checkpoint``.
     """
@@ -366,6 +618,12 @@ def run_campaign(plant: str, out_dir=None, *, samples: int | None = None, seed: 
         raise SimulationError(f"--workers must be a positive integer, got {workers!r}")
     if scheduler is not None and scheduler != "dask" and not str(scheduler).startswith("tcp://"):
         raise SimulationError(f"--scheduler must be dask or tcp://HOST:PORT, got {scheduler!r}")
+    if scheduler is None or scheduler == "dask":
+        limit, why = max_workers()
+        if workers > limit:
+            raise SimulationError(
+                f"--workers {workers} is more worker processes than this machine can run: at "
+                f"most {limit} ({why})")
     t_start = time.perf_counter()
     prep = prepared or prepare_campaign(plant, samples=samples, seed=seed)
     spec = prep.spec
@@ -379,9 +637,14 @@ def run_campaign(plant: str, out_dir=None, *, samples: int | None = None, seed: 
             "give the -o folder of the interrupted campaign, or run without --resume")
     # the executor first: a scheduler that cannot be reached writes nothing
     ex = _executor(workers, scheduler)
+    lock = _FolderLock(out)
     try:                # the executor is stopped on every way out, a Ctrl-C anywhere included
-        out.mkdir(parents=True, exist_ok=True)
-        done = _open_checkpoint(out, prep, len(plan), resume)
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise write_failure(exc, out) from None
+        lock.__enter__()
+        done = _open_checkpoint(out, prep, plan, resume)
         pending = [p for p in plan if p[0] not in done]
         bar = Progress(spec.samples, "samples", enabled=progress)
         bar.begin(sum(len(r) for r in done.values()))
@@ -421,7 +684,13 @@ def run_campaign(plant: str, out_dir=None, *, samples: int | None = None, seed: 
                     recs = res["records"]
                 else:
                     recs = base.records(idx, vals, lin, res["raw"])
-                _save_chunk(out, prep, cid, recs)
+                try:
+                    _save_chunk(out, prep, cid, recs)
+                except OutputError as exc:
+                    bar.close()
+                    raise OutputError(
+                        f"{exc}; {len(done)} of {len(plan)} chunks are saved in {_ckpt_dir(out)}: "
+                        "make room and continue with --resume") from None
                 done[cid] = recs
                 sims += len(idx)
                 bar.update(sum(len(r) for r in done.values()))
@@ -440,8 +709,23 @@ def run_campaign(plant: str, out_dir=None, *, samples: int | None = None, seed: 
                     f"a worker process died: {len(done)} of {len(plan)} chunks are saved in "
                     f"{_ckpt_dir(out)}; continue with --resume", signal_interrupt=False) from None
             raise
+    except BaseException:
+        lock.__exit__()
+        raise
     finally:
         ex.stop()
+    try:
+        return _finish(prep, out, plan, done, pending, bar, t_start, t_exec0, t_lin, lin_rate,
+                       sims, report)
+    finally:
+        _clean_temporaries(out)
+        lock.__exit__()
+
+
+def _finish(prep, out, plan, done, pending, bar, t_start, t_exec0, t_lin, lin_rate, sims,
+            report) -> CampaignResult:
+    """The records, the summary and ``robustness.json`` (and the report) of a finished run."""
+    spec = prep.spec
     t_exec = time.perf_counter() - t_exec0
     bar.close()
     records = sorted((r for rs in done.values() for r in rs), key=lambda r: r["index"])
@@ -457,18 +741,24 @@ def run_campaign(plant: str, out_dir=None, *, samples: int | None = None, seed: 
     worst = worst_trajectory(prep, records, summary["worst"])
     summary["seconds"] = time.perf_counter() - t_start
     doc = {"summary": summary, "linear_boundary": boundary, "samples": records}
-    _write_json_pretty(out / "robustness.json", doc)
     meta_path = _ckpt_dir(out) / "campaign.json"
-    _write_json(meta_path, {"settings_hash": prep.settings_hash, "chunks": len(plan),
-                            "complete": True, "spec": spec.to_dict()})
-    return CampaignResult(prepared=prep, out_dir=out, summary=summary, samples=records,
-                          boundary=boundary, worst=worst)
+    try:
+        _write_json_pretty(out / "robustness.json", doc)
+        _write_json(meta_path, {"settings_hash": prep.settings_hash, "chunks": len(plan),
+                                "complete": True, "spec": spec.to_dict()})
+    except OutputError as exc:
+        raise OutputError(f"{exc}; all {len(plan)} chunks are saved in {_ckpt_dir(out)}: make "
+                          "room and continue with --resume") from None
+    res = CampaignResult(prepared=prep, out_dir=out, summary=summary, samples=records,
+                         boundary=boundary, worst=worst)
+    if report:
+        from ...report.robustness import write_report
+        res.report_files = write_report(res)
+    return res
 
 
 def _write_json_pretty(path: Path, obj) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(obj, indent=1, allow_nan=False) + "\n")
-    tmp.replace(path)
+    _write_text(path, json.dumps(obj, indent=1, allow_nan=False) + "\n")
 
 
 # ------------------------------------------------------------------ summary

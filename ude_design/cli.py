@@ -505,6 +505,14 @@ def _cmd_target(args) -> int:
     return 0 if passed else 1
 
 
+def _default_workers() -> int:
+    """The cores this process may run on (``--workers`` by default)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
 def _cmd_robustness(args) -> int:
     from .errors import SimulationError
     from .report.robustness import answer_lines
@@ -520,7 +528,7 @@ def _cmd_robustness(args) -> int:
         if v < lo:
             raise SimulationError(f"{option} must be an integer >= {lo}, got {v}")
         return v
-    workers = count(args.workers, "--workers", 1) or (os.cpu_count() or 1)
+    workers = count(args.workers, "--workers", 1) or _default_workers()
     try:
         res = run_campaign(args.plant, args.output, samples=count(args.samples, "--samples", 1),
                            seed=count(args.seed, "--seed", 0), workers=workers,

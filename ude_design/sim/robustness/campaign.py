@@ -20,10 +20,20 @@ its own design. The tasks run
 
 Each finished chunk is written at once to ``DIR/checkpoint/`` together with the
 hash of the campaign's settings (the plant file's text and the campaign spec;
-not the number of workers). An interrupted campaign keeps those chunks;
-``resume=True`` with the same ``DIR`` runs only the missing ones and ends with
-exactly the records of an uninterrupted run, and refuses when the settings'
-hash differs. Records hold no timings, so runs with the same seed compare equal.
+not the number of workers) and the hash of its records (:func:`chunk_hash`). An
+interrupted campaign keeps those chunks; ``resume=True`` with the same ``DIR``
+runs only the missing ones and ends with exactly the records of an uninterrupted
+run, and refuses when the settings' hash differs, and, in one line naming the
+file, any chunk whose name, shape, samples or records' hash do not match, and a
+``campaign.json`` that is not one. Records hold no timings, so runs with the same
+seed compare equal.
+
+Faults: local workers die with the campaign (:func:`.worker.worker_init`); more
+workers than :func:`max_workers` are refused; a ``tcp://`` scheduler must answer
+as one within :data:`CONNECT_TIMEOUT`; a campaign holds an ``flock`` on ``DIR``
+for its lifetime, so a second one on the same folder is refused; a write that
+fails (a full disk) is an :class:`~ude_design.errors.OutputError` with no
+temporary file left behind, and the finished chunks stay for ``--resume``.
 """
 
 from __future__ import annotations

@@ -1,7 +1,8 @@
 """The C contract fuzz with 10^6 calls per library (tests/test_c_fuzz.py makes 10^5).
 
 Every structure x UDE filter order (1, 2) x realisation x precision of the fuzz
-plants (ude_design.verify.fuzz.FUZZ_PLANTS), built with
+plants (ude_design.verify.fuzz.FUZZ_PLANTS), and each plant's setpoint filter per
+precision (fuzz_ref_library), built with
 -fsanitize=address,undefined; the driver checks the header's promises after every
 call. Prints a table (calls, paths taken, violations, seconds) and writes JSON
 (default benchmarks/results/c_fuzz.json). Exit code 1 when any library fails.
@@ -23,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from ude_design.codegen.export import generate_library, write_library  # noqa: E402
-from ude_design.verify.fuzz import fuzz_design, fuzz_keys, fuzz_library  # noqa: E402
+from ude_design.verify.fuzz import fuzz_design, fuzz_keys, fuzz_library, fuzz_ref_library  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -46,8 +47,19 @@ def main(argv=None) -> int:
                              timeout=3600)
             return key, prec, r, time.perf_counter() - t0
 
+        def one_ref(cfg):
+            plant, prec = cfg               # the setpoint filter does not depend on the structure
+            key = f"{plant}/iol/o-/applied_input"
+            lib = Path(tmp) / f"{plant}_ref" / prec
+            write_library(generate_library(designs[key], prec), lib)
+            t0 = time.perf_counter()
+            r = fuzz_ref_library(designs[key], lib, lib / "fuzz", calls=args.calls, seed=args.seed,
+                                 timeout=3600)
+            return f"{plant}/setpoint_filter", prec, r, time.perf_counter() - t0
+
+        ref_configs = sorted({(k.split("/")[0], prec) for k, prec in configs})
         with ThreadPoolExecutor(max_workers=args.jobs) as pool:
-            for key, prec, r, secs in pool.map(one, configs):
+            for key, prec, r, secs in [*pool.map(one, configs), *pool.map(one_ref, ref_configs)]:
                 st = r.stats
                 rows.append({"library": key, "precision": prec, "calls": st.get("calls", 0),
                              "passed": r.passed, "violations": list(r.failures), "seconds": secs,

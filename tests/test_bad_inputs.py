@@ -237,6 +237,9 @@ COMMAND_LINES = [
     ("run_duration_negative", ["run", "wing-rock", "--duration", "-1", "-o", "out/run"], "positive"),
     ("report_duration_zero", ["report", "-o", "out/report", "--duration", "0"], "positive"),
     ("target_board", ["target", "wing-rock", "--board", "stm32"], "stm32"),
+    # more workers than the machine can run: refused before any fork, the limit named
+    ("robustness_workers_100000", ["robustness", "wing-rock", "-o", "out/rb", "--workers", "100000"],
+     "than this machine can run: at most"),
 ]
 
 

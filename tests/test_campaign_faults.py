@@ -463,3 +463,29 @@ def test_two_campaigns_started_together_one_runs_one_is_refused(mc_file, tmp_pat
     assert any(rc == 0 for _, _, rc in results)
     doc = json.loads((out / "robustness.json").read_text())
     assert len(doc["samples"]) == 40
+
+
+def test_the_scheduler_probe_works_inside_a_running_event_loop():
+    """As in a notebook, where an event loop already runs: still one SimulationError."""
+    pytest.importorskip("distributed")
+    import asyncio
+
+    from ude_design.errors import SimulationError
+
+    async def inside(addr):
+        campaign_mod._probe_scheduler(addr, 0.5)
+
+    with _Silent() as addr:
+        with pytest.raises(SimulationError, match="cannot connect"):
+            asyncio.run(inside(addr))
+
+
+def test_a_full_disk_anywhere_below_a_verb_is_one_line(mc_file, tmp_path, capsys, monkeypatch):
+    """The build cache, say: an ENOSPC the verb does not catch itself is still one line."""
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(tmp_path / "cache" / "x.so"))
+
+    monkeypatch.setattr(campaign_mod, "prepare_campaign", full)
+    assert main(["robustness", str(mc_file), "-o", str(tmp_path / "o"), "--workers", "1"]) == 2
+    line = _one_error_line(capsys)
+    assert "No space left on device" in line and str(tmp_path / "cache" / "x.so") in line

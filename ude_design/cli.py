@@ -722,6 +722,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         except OSError:
             pass
         return 0
+    except OSError as exc:
+        # a full disk (or quota, read-only medium) anywhere a verb writes, the build
+        # cache included: one line too (docs/errors.md)
+        from .outdir import WRITE_ERRNOS, write_failure
+        if exc.errno not in WRITE_ERRNOS:
+            raise
+        message = " ".join(str(write_failure(exc, exc.filename or "a file")).split())
+        print(f"error: {message}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("error: interrupted", file=sys.stderr)
         return 130

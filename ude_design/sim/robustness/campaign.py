@@ -552,8 +552,24 @@ def _probe_scheduler(address: str, timeout: float) -> None:
         finally:
             comm.abort()
 
+    box: dict = {}
+
+    def run():          # on a thread of its own: the caller may be inside an event loop (Jupyter)
+        try:
+            box["ident"] = asyncio.run(asyncio.wait_for(ask(), timeout))
+        except BaseException as exc:        # handed to the caller below
+            box["exc"] = exc
+
+    import threading
+    th = threading.Thread(target=run, name="ude-design-scheduler-probe", daemon=True)
+    th.start()
+    th.join(timeout + 5.0)
     try:
-        ident = asyncio.run(asyncio.wait_for(ask(), timeout))
+        if th.is_alive():
+            raise TimeoutError
+        if "exc" in box:
+            raise box["exc"]
+        ident = box["ident"]
     except (asyncio.TimeoutError, TimeoutError):
         raise SimulationError(
             f"--scheduler {address}: cannot connect (no Dask scheduler answered within "

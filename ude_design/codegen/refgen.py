@@ -413,7 +413,7 @@ def _source(f: ReferenceFilter, precision: str, toolkit: str) -> str:
         f"        for (i = 0; i < {NAME}_REFGEN_NSTATE; ++i) {{",
         "            ref[i] = s->x[i];",
         "        }",
-        f"    }} else {{",
+        "    } else {",
         f"        for (i = 0; i < {NAME}_REFGEN_NSTATE; ++i) {{",
         "            s->x[i] = xn[i];",
         "        }",

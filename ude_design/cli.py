@@ -624,9 +624,17 @@ def _cmd_target(args) -> int:
     return 0 if passed else 1
 
 
+def _default_workers() -> int:
+    """The cores this process may run on (``--workers`` by default)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
 def _cmd_robustness(args) -> int:
     from .errors import SimulationError
-    from .report.robustness import answer_lines, write_report
+    from .report.robustness import answer_lines
     from .sim.robustness.campaign import CampaignInterrupted, run_campaign
 
     def count(text, option, lo):
@@ -639,18 +647,18 @@ def _cmd_robustness(args) -> int:
         if v < lo:
             raise SimulationError(f"{option} must be an integer >= {lo}, got {v}")
         return v
-    workers = count(args.workers, "--workers", 1) or (os.cpu_count() or 1)
+    workers = count(args.workers, "--workers", 1) or _default_workers()
     try:
         res = run_campaign(args.plant, args.output, samples=count(args.samples, "--samples", 1),
                            seed=count(args.seed, "--seed", 0), workers=workers,
                            scheduler=args.scheduler, resume=args.resume,
-                           progress=sys.stderr.isatty() and not args.json and not _quiet(args))
+                           progress=sys.stderr.isatty() and not args.json and not _quiet(args),
+                           report=True)
     except CampaignInterrupted as exc:
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 130 if exc.signal_interrupt else 1
-    _clock(args).lap("campaign")
-    files = write_report(res)
-    _clock(args).lap("report and figures")
+    _clock(args).lap("campaign, report and figures")
+    files = res.report_files
     sm = res.summary
     if args.json:
         _print_json(sm)
@@ -860,6 +868,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         except OSError:
             pass
         return 0
+    except OSError as exc:
+        # a full disk (or quota, read-only medium) anywhere a verb writes, the build
+        # cache included: one line too (docs/errors.md)
+        from .outdir import WRITE_ERRNOS, write_failure
+        if exc.errno not in WRITE_ERRNOS:
+            raise
+        message = " ".join(str(write_failure(exc, exc.filename or "a file")).split())
+        print(f"error: {message}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("error: interrupted", file=sys.stderr)
         return 130

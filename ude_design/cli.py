@@ -158,7 +158,7 @@ def _cmd_design(args) -> int:
 
     if args.plot:
         from .outdir import check_output_target
-        check_output_target(args.plot, ours=_figure_folder)
+        check_output_target(args.plot, verb="design", force=args.force)
     _, d, st = load_design(args.plant, **_design_overrides(args))
     figures = _design_plots(d, st, args)
     if args.json:
@@ -181,14 +181,9 @@ def _design_plots(d, st, args):
 
     from .outdir import output_folder
     from .report.design_figures import design_figures
-    with output_folder(args.plot, ours=_figure_folder) as tmp:
+    with output_folder(args.plot, verb="design", force=args.force) as tmp:
         names = [f.name for f in design_figures(d, st, tmp, fmt=args.figure_format)]
     return [Path(args.plot) / n for n in names]
-
-
-def _figure_folder(folder) -> bool:
-    """A folder of figures only (written by ``design --plot``), which may be replaced."""
-    return all(p.is_file() and p.suffix in (".png", ".svg") for p in folder.iterdir())
 
 
 def _cmd_generate(args) -> int:
@@ -199,17 +194,18 @@ def _cmd_generate(args) -> int:
 
     from .outdir import check_output_target, output_folder
 
-    out = check_output_target(args.output, ours=_library_folder_of(None), force=args.force)
+    out = check_output_target(args.output, verb="generate", force=args.force)
     pf = load_plant_file(args.plant)
     d = design_of(pf, **_design_overrides(args))
     lib = generate_library(d, args.precision)
+    # the library's name and files are known now: a folder of another library, or a
+    # foreign entry where one of its files goes (even with --force), is refused here
+    check_output_target(out, verb="generate", name=lib.name, force=args.force,
+                        files=list(lib.files))
     if args.precision == "float":
         _refuse_inadequate_float(d, pf)
     failing = _linear_fail(d)
-    # a folder holding this library and other files: replace ours, keep the others
-    force = args.force or _library_folder_of(lib.name)(out)
-    with output_folder(out, ours=_library_folder_of(lib.name, only=set(lib.files)),
-                       force=force) as tmp:
+    with output_folder(out, verb="generate", name=lib.name, force=args.force) as tmp:
         written = write_library(lib, tmp)
     if args.json:
         from .report.written import library_summary
@@ -249,23 +245,6 @@ def _refuse_inadequate_float(d, pf) -> None:
         raise CodegenError(reason)
     if reason:
         print(f"note: {reason}")
-
-
-def _library_folder_of(name, *, only=None):
-    """``ours(folder)``: the folder holds a generated library (named ``name``; any when None)
-    and, with ``only`` (a set of file names), nothing but those files."""
-    def ours(folder) -> bool:
-        manifest = folder / "manifest.json"
-        try:
-            found = json.loads(manifest.read_text()).get("name") if manifest.is_file() else None
-        except (ValueError, OSError, AttributeError):
-            found = None
-        if found is None or (name is not None and found != name):
-            return False
-        if only is None:
-            return True
-        return all(p.name in only for p in folder.iterdir())
-    return ours
 
 
 def _cmd_verify(args) -> int:
@@ -363,18 +342,16 @@ def _cmd_verify(args) -> int:
 def _cmd_run(args) -> int:
     from .run import run_main
 
-    from .outdir import check_output_target, holds_only
-    from .run import RUN_ENTRIES
+    from .outdir import check_output_target
 
     duration = _positive_float(args.duration, "--duration") if args.duration is not None else None
     if args.output:
-        check_output_target(args.output, ours=lambda d: (d / "design.json").is_file()
-                            and holds_only(d, RUN_ENTRIES))
+        check_output_target(args.output, verb="run", force=args.force)
     overrides = _design_overrides(args)
     if duration is not None:
         _check_duration(args.plant, duration, overrides)
     summary = run_main(args.plant, args.output, duration=duration, target=not args.no_target,
-                       precision=args.precision, **overrides)
+                       precision=args.precision, force=args.force, **overrides)
     return 1 if summary["verdict"] == "FAIL" else 0
 
 
@@ -394,16 +371,12 @@ def _cmd_report(args) -> int:
 
     from .report.cases import paper_report, plants_report
 
-    from .outdir import check_output_target, holds_only, output_folder
-
-    def ours(folder):
-        return (folder / "report.md").is_file() and holds_only(
-            folder, ("report.md", "metrics.json", "*.png", "*.svg"))
+    from .outdir import check_output_target, output_folder
 
     duration = _positive_float(args.duration, "--duration") if args.duration is not None else None
     t0 = time.perf_counter()
-    out = check_output_target(args.output, ours=ours)
-    with output_folder(out, ours=ours) as tmp:
+    out = check_output_target(args.output, verb="report", force=args.force)
+    with output_folder(out, verb="report", force=args.force) as tmp:
         if args.plants:
             outcomes = plants_report(tmp, args.plants, duration=duration, progress=print,
                                      fmt=args.figure_format)
@@ -428,7 +401,8 @@ def _cmd_compare(args) -> int:
     rows = parse_rows(args.structures)
     res, body, out = compare_main(args.plant, args.output, rows=rows, duration=duration,
                                   progress=(lambda _line: None) if args.json else print,
-                                  target=not args.no_target, fmt=args.figure_format)
+                                  target=not args.no_target, fmt=args.figure_format,
+                                  force=args.force)
     if args.json:
         _print_json(body)
     else:
@@ -454,23 +428,10 @@ def _cmd_target(args) -> int:
         raise BuildError(install_hint())
     from contextlib import ExitStack
 
-    from .outdir import check_output_target, holds_only, output_folder
-
-    from .target.boards import BOARDS
-
-    one_board = ("float", "double", "pil", "size")
-
-    def ours(folder):
-        # a previous target -o and nothing else: DIR/<precision>/ (with pil/, size/) or,
-        # for --board all, DIR/<board>/<precision>/
-        if holds_only(folder, one_board):
-            return any(folder.glob("*/manifest.json"))
-        return (holds_only(folder, tuple(BOARDS))
-                and all(holds_only(sub, one_board) for sub in folder.iterdir() if sub.is_dir())
-                and any(folder.glob("*/*/manifest.json")))
+    from .outdir import check_output_target, output_folder
 
     if args.output:
-        check_output_target(args.output, ours=ours)
+        check_output_target(args.output, verb="target", force=args.force)
     from .verify.pil import MIN_SAMPLES
     samples = _sample_count(args.samples, "--samples", BuildError, lo=MIN_SAMPLES)
     pf = load_plant_file(args.plant)
@@ -480,7 +441,7 @@ def _cmd_target(args) -> int:
     with ExitStack() as stack:
         if args.output:
             out = Path(args.output)
-            work = stack.enter_context(output_folder(out, ours=ours))
+            work = stack.enter_context(output_folder(out, verb="target", force=args.force))
         else:
             out = work = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="ude_target_")))
         if args.board == "all":
@@ -524,7 +485,7 @@ def _cmd_robustness(args) -> int:
     try:
         res = run_campaign(args.plant, args.output, samples=count(args.samples, "--samples", 1),
                            seed=count(args.seed, "--seed", 0), workers=workers,
-                           scheduler=args.scheduler, resume=args.resume,
+                           scheduler=args.scheduler, resume=args.resume, force=args.force,
                            progress=sys.stderr.isatty() and not args.json)
     except CampaignInterrupted as exc:
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
@@ -578,6 +539,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("-o", "--plot", metavar="DIR",
                    help="write the pole maps and the loop figures (Bode, Nyquist, sensitivity) here")
+    p.add_argument("--force", action="store_true",
+                   help="write into a folder holding other files (they stay; none is replaced)")
     _add_figure_format(p)
     _add_design_options(p)
     p.set_defaults(func=_cmd_design)
@@ -586,7 +549,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("plant", metavar="PLANT", help="built-in name (wing-rock, srv02) or plant file")
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder")
     p.add_argument("--precision", choices=["float", "double"], default="double")
-    p.add_argument("--force", action="store_true", help="overwrite files that are not ours")
+    p.add_argument("--force", action="store_true",
+                   help="write into a folder holding other files (they stay; none is replaced)")
     p.add_argument("--json", action="store_true",
                    help="print what was written (files, sizes, SHA-256, content hash) as one JSON object")
     _add_design_options(p)
@@ -609,6 +573,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--precision", choices=("both", "double", "float"), default="both",
                    help="the C libraries generated, verified and judged (default both: the "
                         "verdict also says whether float is enough)")
+    p.add_argument("--force", action="store_true",
+                   help="write into a folder holding other files (they stay; none is replaced)")
     _add_design_options(p)
     p.set_defaults(func=_cmd_run)
 
@@ -618,6 +584,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="built-in names or plant files (default: wing-rock srv02)")
     p.add_argument("-o", "--output", metavar="DIR", default="out/report", help="output folder")
     p.add_argument("--duration", metavar="SECONDS", help="shorten every case (default: as in the files)")
+    p.add_argument("--force", action="store_true",
+                   help="write into a folder holding other files (they stay; none is replaced)")
     _add_figure_format(p)
     p.set_defaults(func=_cmd_report)
 
@@ -631,6 +599,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", metavar="SECONDS", help="shorten every scenario")
     p.add_argument("--no-target", action="store_true", help="skip the Cortex-M4F size build")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--force", action="store_true",
+                   help="write into a folder holding other files (they stay; none is replaced)")
     _add_figure_format(p)
     p.set_defaults(func=_cmd_compare)
 
@@ -647,6 +617,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="optimisation of every build (PIL, timing, size)")
     p.add_argument("--samples", type=int, metavar="N", help="PIL samples (default: the simulation, >= 1000)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--force", action="store_true",
+                   help="write into a folder holding other files (they stay; none is replaced)")
     _add_design_options(p)
     p.set_defaults(func=_cmd_target)
 
@@ -660,6 +632,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="run on Dask: a local cluster of --workers processes, or a running scheduler")
     p.add_argument("--resume", action="store_true", help="continue an interrupted campaign in -o DIR")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.add_argument("--force", action="store_true",
+                   help="write into a folder holding other files (they stay; none is replaced)")
     p.set_defaults(func=_cmd_robustness)
     return parser
 

@@ -54,7 +54,7 @@ from .design.spec import DesignSpec, design as make_design
 from .design.stability import analyze_stability
 from .errors import DesignError, UdeDesignError
 from .model.plantfile import load_plant_file
-from .outdir import check_output_target, holds_only, output_folder
+from .outdir import check_output_target, output_folder
 from .sim.metrics import case_metrics
 from .sim.scenario import cases_from_table, scenario_from_table, with_duration
 from .sim.simulate import Simulator
@@ -421,19 +421,18 @@ def _markdown(res: CompareResult, figures: list) -> str:
 
 
 def compare_main(plant: str, out_dir=None, *, rows=None, duration: float | None = None,
-                 progress=print, target: bool = True, fmt: str = "png") -> tuple:
-    """:func:`compare`, and its folder written (module docstring); returns ``(result, dict, path)``."""
+                 progress=print, target: bool = True, fmt: str = "png",
+                 force: bool = False) -> tuple:
+    """:func:`compare`, and its folder written (module docstring); returns ``(result, dict, path)``.
+    ``force``: write into a folder holding other files (they stay, none is replaced:
+    :mod:`ude_design.outdir`)."""
     from .report.compare_figures import compare_figure
     pf_name = load_plant_file(plant).plant.name
     final = Path(out_dir) if out_dir else Path("out") / f"{pf_name}_compare"
-
-    def ours(folder):
-        return ((folder / "compare.json").is_file()
-                and holds_only(folder, ("compare.json", "compare.md", "*.png", "*.svg")))
-    check_output_target(final, ours=ours)
+    check_output_target(final, verb="compare", force=force)
     res = compare(plant, rows=rows, duration=duration, progress=progress, target=target)
     body = result_dict(res)
-    with output_folder(final, ours=ours) as tmp:
+    with output_folder(final, verb="compare", force=force) as tmp:
         figures = []
         for k, sc in enumerate(res.scenarios):
             runs = [(f"{r.structure} ({r.tuning})", r.design, r.results[k]) for r in res.rows

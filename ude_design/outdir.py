@@ -1,70 +1,218 @@
-"""Output folders written all at once: built beside the target, renamed into place.
+"""Output folders: built beside the target, moved into place, and only the verb's own files replaced.
 
-Every verb that writes a folder (``generate``, ``target -o``, ``report``, ``run``)
-goes through :func:`output_folder`::
+Every verb that writes a folder (``generate``, ``target -o``, ``report``, ``run``,
+``compare``, ``robustness``, ``design --plot``) goes through this module::
 
     from ude_design.outdir import output_folder
 
-    with output_folder("out/wing_rock", ours=lambda d: (d / "report.md").is_file()) as tmp:
+    with output_folder("out/wing_rock", verb="report") as tmp:
         write_everything_into(tmp)          # tmp is an empty folder beside the target
-    # here "out/wing_rock" holds exactly what was written into tmp
+    # here "out/wing_rock" holds what was written into tmp, its manifest, and nothing
+    # of the user's was removed or replaced
 
-The folder is built under a temporary name in the target's parent folder (the
-same file system, so the final ``rename`` is atomic) and renamed to the target
-when the ``with`` block ends normally. When the block raises, be it a user's
-mistake (:class:`~ude_design.errors.UdeDesignError`, exit 2), a crash or an
-interrupt, the temporary folder is removed, as are the parent folders the helper
-created, and the target is left exactly as it was: nothing half-written.
+**The manifest.** Each output folder holds ``.ude-design-files.json``
+(:data:`MANIFEST`): the verb that wrote it, an optional name (the plant of ``run``,
+the library of ``generate``) and every file and folder it wrote, as relative paths.
+A later run of the same verb (and name) may remove or replace exactly those entries;
+anything else in the folder, at any depth (a file, a link, an empty folder, the
+manifest of another verb) is *foreign*.
 
-An existing target is replaced only when it is empty or when ``ours(target)``
-says it was written by the same verb (a previous run). A folder holding anything
-else (foreign files) is refused before any work is done, with an
-:class:`~ude_design.errors.OutputError`, unless ``force`` is given: then the
-entries written are moved into the existing folder one by one (each replacing the
-entry of the same name) and everything else in it is left alone.
+**The rules.**
 
-``keep_on_failure=True`` moves the folder into place even when the block raises
-(the exception still propagates): for work whose partial results are evidence,
-such as a run that stops on a failed verification. A run that completes with a
-FAIL verdict returns normally and keeps its folder without it.
+* A target that does not exist is created (with its parents).
+* An existing folder holding nothing foreign is reused: the entries written replace
+  the verb's old ones of the same paths, the verb's old entries that are not written
+  again are removed (a folder only when it is empty), and nothing else is touched.
+* A folder holding foreign entries is refused before any work is done, with an
+  :class:`~ude_design.errors.OutputError`, unless ``force`` is given. With ``force``
+  the verb's files are added beside the foreign ones, and still only the verb's own
+  entries are replaced: a foreign entry at a path the verb writes (a file of the same
+  name, a folder named like one of its files) is refused, even with ``force``. No
+  folder is ever removed but an empty one the manifest lists.
+* The folder is built under a temporary name in the target's parent folder (the same
+  file system) and its entries are moved into place one by one when the ``with``
+  block ends normally; the manifest is moved last. A file the user puts into the
+  target while the verb runs is left alone (and refused, nothing moved, when it is in
+  the way of one of the verb's files).
+* When the block raises, be it a user's mistake
+  (:class:`~ude_design.errors.UdeDesignError`, exit 2), a crash or an interrupt, the
+  temporary folder is removed, as are the parent folders the helper created, and the
+  target is left exactly as it was: nothing half-written. ``keep_on_failure=True``
+  moves the folder into place even then (the exception still propagates).
+* The current folder, or a folder above it, is never a target (``-o .``).
 
 File-system problems (the target under a file, in ``/proc`` or ``/sys``, no
 permission, a target that is a file) are :class:`~ude_design.errors.OutputError`
 naming the path, never a bare ``OSError``.
+
+A verb that writes in place (``robustness``, whose checkpoint must survive an
+interrupt) records each entry with :func:`record_entries` *before* writing it, and
+clears its old entries with :func:`remove_own_entries`.
 """
 
 from __future__ import annotations
 
-import fnmatch
+import json
 import os
+import re
 import shutil
+import stat
 import tempfile
 from contextlib import contextmanager
-from pathlib import Path
-from typing import Callable, Iterator
+from pathlib import Path, PurePosixPath
+from typing import Iterable, Iterator
 
 from .errors import OutputError
 
-__all__ = ["output_folder", "check_output_target", "holds_only"]
+__all__ = ["MANIFEST", "output_folder", "check_output_target", "record_entries",
+           "remove_own_entries", "own_entries"]
+
+#: The manifest every output folder holds: what the verb wrote there.
+MANIFEST = ".ude-design-files.json"
+_FORMAT = "ude-design output folder"
+#: the manifest's own temporary name (rewritten in place by :func:`record_entries`)
+_MANIFEST_TMP = re.compile(re.escape(MANIFEST) + r"\.\d+\.tmp")
 
 
 def _why(exc: OSError) -> str:
     return exc.strerror or exc.__class__.__name__
 
 
-def check_output_target(target: str | Path, *, ours: Callable[[Path], bool] | None = None,
-                        force: bool = False) -> Path:
-    """Check, without writing anything, that ``target`` can become an output folder.
+def _listed(text) -> str | None:
+    """A manifest entry as a clean relative POSIX path, or None when it is not one."""
+    if not isinstance(text, str) or not text or "\0" in text or "\\" in text:
+        return None
+    p = PurePosixPath(text)
+    if p.is_absolute() or any(part in ("", ".", "..") for part in text.split("/")):
+        return None
+    return str(p)
+
+
+def _read_manifest(folder: Path) -> dict | None:
+    """The manifest of ``folder`` as ``{"verb", "name", "files", "dirs"}``, None when it is
+    missing or not one of ours (not a regular file, not JSON, wrong shape)."""
+    m = folder / MANIFEST
+    try:
+        if m.is_symlink() or not m.is_file():
+            return None
+        body = json.loads(m.read_text(encoding="utf-8"))
+    except (OSError, ValueError, UnicodeDecodeError):
+        return None
+    if not isinstance(body, dict) or body.get("format") != _FORMAT \
+            or not isinstance(body.get("verb"), str):
+        return None
+    out = {"verb": body["verb"], "name": body.get("name"), "files": set(), "dirs": set()}
+    for key in ("files", "dirs"):
+        entries = body.get(key, [])
+        if not isinstance(entries, list):
+            return None
+        for e in entries:
+            rel = _listed(e)
+            if rel is None or rel == MANIFEST:
+                return None
+            out[key].add(rel)
+    return out
+
+
+def _matches(manifest: dict | None, verb: str | None, name) -> bool:
+    return (manifest is not None and verb is not None and manifest["verb"] == verb
+            and (name is None or manifest["name"] == name))
+
+
+def _ancestors(rel: str) -> list[str]:
+    parts = rel.split("/")
+    return ["/".join(parts[:k]) for k in range(1, len(parts))]
+
+
+def _inventory(folder: Path, verb: str | None, name=None):
+    """``(own files, own dirs, foreign)`` of an existing ``folder``: relative paths of the
+    verb's entries present (regular files and real folders the manifest lists, with no
+    link on the way) and of every other entry, at any depth (sorted, folders with ``/``).
+    """
+    manifest = _read_manifest(folder)
+    mine = _matches(manifest, verb, name)
+    files = manifest["files"] if mine else set()
+    dirs = manifest["dirs"] if mine else set()
+    implied = dirs | {a for f in files for a in _ancestors(f)}
+    own_files, own_dirs, foreign = set(), set(), []
+
+    def walk(d: Path, rel: str) -> None:
+        with os.scandir(d) as it:
+            entries = sorted(it, key=lambda e: e.name)
+        for e in entries:
+            r = f"{rel}{e.name}"
+            if e.is_dir(follow_symlinks=False):
+                if r in implied:
+                    own_dirs.add(r)
+                    walk(Path(e.path), r + "/")
+                else:
+                    foreign.append(r + "/")
+            elif e.is_file(follow_symlinks=False) and (
+                    r in files or (rel == "" and ((mine and e.name == MANIFEST)
+                                                  or _MANIFEST_TMP.fullmatch(e.name)))):
+                own_files.add(r)
+            else:
+                foreign.append(r)
+    walk(folder, "")
+    return own_files, own_dirs, foreign
+
+
+def _names(entries: list[str], limit: int = 5) -> str:
+    more = "" if len(entries) <= limit else f" and {len(entries) - limit} more"
+    return ", ".join(entries[:limit]) + more
+
+
+def _in_the_way(path: Path, own_files: set, foreign: list, files: Iterable[str]) -> list[str]:
+    """The foreign entries of ``path`` at (or on the way to) one of the paths ``files``."""
+    foreign_set = {f.rstrip("/") for f in foreign}
+    hit = []
+    for f in files:
+        for p in (*_ancestors(f), f):
+            if p in foreign_set:
+                hit.append(p)
+                break
+            if p in own_files and p != f:
+                break                      # an own file where a folder is needed: it goes
+    # foreign entries below a foreign folder are named by that folder
+    return sorted(set(hit))
+
+
+def _refuse_in_the_way(path: Path, hit: list[str], when: str) -> None:
+    shown = _names([f"{h}/" if (path / h).is_dir() and not (path / h).is_symlink() else h
+                    for h in hit])
+    raise OutputError(f"output folder {path}: {shown} {'is' if len(hit) == 1 else 'are'} not "
+                      f"this command's (not listed in its {MANIFEST}) and in the way of its "
+                      f"files{when}; nothing is replaced, not even with --force: move "
+                      f"{'it' if len(hit) == 1 else 'them'} away or choose another folder")
+
+
+def _is_cwd_or_above(path: Path) -> bool:
+    try:
+        here = Path.cwd().resolve()
+        there = path.resolve()
+    except OSError:
+        return False
+    return there == here or there in here.parents
+
+
+def check_output_target(target: str | Path, *, verb: str | None = None, name=None,
+                        force: bool = False, files: Iterable[str] | None = None) -> Path:
+    """Check, without writing anything, that ``target`` can become ``verb``'s output folder.
 
     Parameters
     ----------
     target : str or pathlib.Path
         The folder to be written.
-    ours : callable, optional
-        ``ours(folder) -> bool``: whether an existing, non-empty folder was written by
-        the same verb and may be replaced. Without it only an empty folder may be.
+    verb : str, optional
+        The verb writing it (``"run"``, ``"generate"``, ...): the entries its manifest
+        lists may be replaced. Without it only an empty folder may be used.
+    name : str, optional
+        With ``verb``: the manifest must also name this (a plant, a library).
     force : bool, default False
-        Accept an existing folder holding foreign files (their names are kept).
+        Accept a folder holding foreign entries (they stay).
+    files : iterable of str, optional
+        The relative paths the verb will write, when known: a foreign entry in the way
+        of one of them is refused now, with or without ``force``.
 
     Returns
     -------
@@ -74,28 +222,41 @@ def check_output_target(target: str | Path, *, ours: Callable[[Path], bool] | No
     Raises
     ------
     OutputError
-        When the target is a file, lies under a file, holds foreign files (without
-        ``force``), or a parent folder is not a folder or not writable.
+        When the target is a file, lies under a file, is the current folder or above it,
+        holds foreign entries (without ``force``) or one in the way of ``files``, or a
+        parent folder is not a folder or not writable.
     """
     if not isinstance(target, (str, os.PathLike)) or not str(target).strip():
         raise OutputError(f"output folder {target!r} is not a path")
     path = Path(target)
     if "\0" in str(path):
         raise OutputError(f"output folder {str(target)!r} contains a NUL character")
+    if _is_cwd_or_above(path):
+        raise OutputError(f"output folder {target} is the current folder or holds it; name a "
+                          "new folder for the output, e.g. -o out")
     try:
         if path.exists() or path.is_symlink():
             if not path.is_dir():
                 raise OutputError(f"output folder {path} exists and is not a folder; "
                                   "choose another path")
             try:
-                entries = list(path.iterdir())
+                own_files, _, foreign = _inventory(path, verb, name)
             except OSError as exc:
                 raise OutputError(f"output folder {path} cannot be read ({_why(exc)})") from None
-            if entries and not force and not (ours is not None and ours(path)):
-                names = ", ".join(sorted(p.name for p in entries)[:5])
-                more = "" if len(entries) <= 5 else f" and {len(entries) - 5} more"
+            if foreign and not force:
+                m = _read_manifest(path)
+                whose = ""
+                if m is not None and verb is not None and not _matches(m, verb, name):
+                    whose = (f"; it was written by ude-design {m['verb']}"
+                             + (f" for {m['name']}" if m["name"] and m["verb"] == verb else ""))
                 raise OutputError(f"output folder {path} holds files this command did not "
-                                  f"write ({names}{more}); choose another folder or empty it")
+                                  f"write ({_names(foreign)}){whose}; choose another folder, "
+                                  "empty it, or pass --force to write beside them (nothing of "
+                                  "theirs is replaced)")
+            if files is not None:
+                hit = _in_the_way(path, own_files, foreign, files)
+                if hit:
+                    _refuse_in_the_way(path, hit, "")
             if not os.access(path.parent if str(path.parent) else ".", os.W_OK):
                 raise OutputError(f"output folder {path}: its parent folder is not writable")
             return path
@@ -139,21 +300,47 @@ def _remove_created(created: list[Path]) -> None:
             break
 
 
+def _tree(folder: Path) -> tuple[list[str], list[str]]:
+    """``(files, dirs)`` under ``folder``, relative, sorted (links are refused: a verb
+    writes regular files and folders only)."""
+    files, dirs = [], []
+    for root, dnames, fnames in os.walk(folder):
+        rel = Path(root).relative_to(folder)
+        for d in list(dnames):
+            p = Path(root) / d
+            if p.is_symlink():
+                raise OutputError(f"output folder: {p} is a link; a verb writes files only")
+            dirs.append(str(PurePosixPath(*rel.parts, d)))
+        for f in fnames:
+            p = Path(root) / f
+            if not stat.S_ISREG(p.lstat().st_mode):
+                raise OutputError(f"output folder: {p} is not a regular file")
+            files.append(str(PurePosixPath(*rel.parts, f)))
+    return sorted(files), sorted(dirs)
+
+
+def _manifest_body(verb: str, name, files, dirs) -> str:
+    return json.dumps({"format": _FORMAT, "version": 1, "verb": verb, "name": name,
+                       "files": sorted(set(files) - {MANIFEST}), "dirs": sorted(set(dirs))},
+                      indent=1) + "\n"
+
+
 @contextmanager
-def output_folder(target: str | Path, *, ours: Callable[[Path], bool] | None = None,
-                  force: bool = False, keep_on_failure: bool = False) -> Iterator[Path]:
-    """Build a folder under a temporary name beside ``target``; rename it into place at the end.
+def output_folder(target: str | Path, *, verb: str, name=None, force: bool = False,
+                  keep_on_failure: bool = False) -> Iterator[Path]:
+    """Build a folder under a temporary name beside ``target``; move it into place at the end.
 
     Parameters
     ----------
     target : str or pathlib.Path
         The folder the verb writes (``-o DIR``).
-    ours : callable, optional
-        ``ours(folder) -> bool``: whether an existing, non-empty ``target`` was written by
-        the same verb and may be replaced. Without it only an empty folder is replaced.
+    verb : str
+        The verb writing it, recorded in the folder's manifest (module docstring).
+    name : str, optional
+        Recorded too, and required of an existing manifest (a plant, a library).
     force : bool, default False
-        Accept a target holding foreign files: the entries written are moved into it one
-        by one, replacing entries of the same name; the others stay.
+        Accept a target holding foreign entries: they stay, and the verb's files are
+        added beside them.
     keep_on_failure : bool, default False
         Move the folder into place even when the ``with`` block raises (the exception
         still propagates).
@@ -167,9 +354,12 @@ def output_folder(target: str | Path, *, ours: Callable[[Path], bool] | None = N
     ------
     OutputError
         Before the block runs, when the target cannot be used (see
-        :func:`check_output_target`); after it, when the rename fails.
+        :func:`check_output_target`); after it, when a foreign entry is in the way of
+        the verb's files or a move fails (the target is then as it was).
     """
-    path = check_output_target(target, ours=ours, force=force)
+    if not isinstance(verb, str) or not verb:
+        raise OutputError(f"output_folder: verb must be a verb's name, got {verb!r}")
+    path = check_output_target(target, verb=verb, name=name, force=force)
     parent = path.parent if str(path.parent) else Path(".")
     try:
         created = _make_parents(parent)
@@ -185,60 +375,113 @@ def output_folder(target: str | Path, *, ours: Callable[[Path], bool] | None = N
     except BaseException:
         if keep_on_failure:
             try:
-                _commit(tmp, path, force)
+                _commit(tmp, path, verb, name)
             except OutputError:
                 pass
         shutil.rmtree(tmp, ignore_errors=True)
-        if not keep_on_failure:
+        if not keep_on_failure or not path.exists():
             _remove_created(created)
         raise
     try:
-        _commit(tmp, path, force)
+        _commit(tmp, path, verb, name)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
-        _remove_created(created)
+        if not path.exists():
+            _remove_created(created)
         raise
 
 
-def _commit(tmp: Path, path: Path, force: bool) -> None:
-    """Move the finished ``tmp`` folder to ``path`` (see :func:`output_folder`)."""
+def _commit(tmp: Path, path: Path, verb: str, name) -> None:
+    """Move the finished ``tmp`` folder to ``path`` (see the module docstring)."""
     try:
-        if not path.exists():
-            tmp.replace(path)
-            return
-        entries = list(path.iterdir())
-        if entries and force:
-            for entry in sorted(tmp.iterdir()):
-                dest = path / entry.name
-                if dest.is_dir() and not dest.is_symlink():
-                    old = Path(tempfile.mkdtemp(prefix=f".{entry.name}.", suffix=".old", dir=path))
-                    dest.replace(old / entry.name)
-                    entry.replace(dest)
-                    shutil.rmtree(old, ignore_errors=True)
-                else:
-                    entry.replace(dest)
-            shutil.rmtree(tmp, ignore_errors=True)
-            return
-        # swap: the old folder (empty or ours) goes aside, the new one into place
-        old = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".old", dir=path.parent))
-        aside = old / path.name
-        path.replace(aside)
-        try:
-            tmp.replace(path)
-        except OSError:
-            aside.replace(path)
-            raise
-        shutil.rmtree(old, ignore_errors=True)
+        files, dirs = _tree(tmp)
+        (tmp / MANIFEST).write_text(_manifest_body(verb, name, files, dirs), encoding="utf-8")
+        if not (path.exists() or path.is_symlink()):
+            try:
+                os.rename(tmp, path)      # a new folder: one atomic rename
+                return
+            except OSError:
+                if not path.exists():     # not because one appeared meanwhile
+                    raise
+        own_files, own_dirs, foreign = _inventory(path, verb, name)
+        hit = _in_the_way(path, own_files, foreign, [*files, *dirs, MANIFEST])
+        if hit:
+            _refuse_in_the_way(path, hit, " (they appeared while it ran)")
+        new_files, new_dirs = set(files), set(dirs)
+        stale = sorted(own_files - new_files - {MANIFEST})
+        # an own file where a folder is now written goes first
+        for f in stale:
+            if any(a == f for d in (*new_files, *new_dirs) for a in _ancestors(d)):
+                (path / f).unlink()
+        for d in sorted(new_dirs, key=lambda s: s.count("/")):
+            (path / d).mkdir(exist_ok=True)
+        for f in files:
+            os.replace(tmp / f, path / f)
+        os.replace(tmp / MANIFEST, path / MANIFEST)
+        for f in stale:
+            try:
+                (path / f).unlink()
+            except FileNotFoundError:
+                pass
+        for leftover in path.glob(MANIFEST + ".*.tmp"):
+            if _MANIFEST_TMP.fullmatch(leftover.name) and leftover.is_file():
+                leftover.unlink()
+        for d in sorted(own_dirs - new_dirs, key=lambda s: -s.count("/")):
+            try:
+                (path / d).rmdir()        # only when empty: a folder with anything in it stays
+            except OSError:
+                pass
+        shutil.rmtree(tmp, ignore_errors=True)
     except OSError as exc:
         raise OutputError(f"output folder {path} cannot be written ({_why(exc)})") from None
 
 
-def holds_only(folder: Path, patterns) -> bool:
-    """Whether every entry of ``folder`` matches one of ``patterns`` (``fnmatch``, e.g.
-    ``"*.png"``): part of every ``ours`` test, so that a folder holding a verb's marker
-    file beside files of the user's is foreign, not replaced."""
+# ------------------------------------------------------------------ in-place writers
+def own_entries(folder: str | Path, *, verb: str, name=None) -> tuple[set, set]:
+    """``(files, dirs)`` of ``verb``'s entries present in ``folder`` (relative paths)."""
+    f, d, _ = _inventory(Path(folder), verb, name)
+    return f - {MANIFEST}, d
+
+
+def record_entries(folder: str | Path, *, verb: str, name=None, files: Iterable[str] = (),
+                   dirs: Iterable[str] = ()) -> None:
+    """Add ``files`` and ``dirs`` (relative paths) to ``folder``'s manifest, creating it:
+    call it *before* writing them, so that an interrupted verb leaves nothing unlisted
+    (a file written under a temporary name and renamed lists both names). Listed
+    temporary names (``*.tmp``) that no longer exist are dropped."""
+    folder = Path(folder)
+    m = _read_manifest(folder)
+    old_f, old_d = (m["files"], m["dirs"]) if _matches(m, verb, name) else (set(), set())
+    new_f = {_listed(str(PurePosixPath(f))) for f in files}
+    new_d = {_listed(str(PurePosixPath(d))) for d in dirs}
+    if None in new_f or None in new_d:
+        raise OutputError(f"output folder {folder}: not a relative path in {list(files) + list(dirs)}")
+    keep_f = {f for f in old_f if not f.endswith(".tmp") or (folder / f).is_file()} | new_f
+    keep_d = old_d | new_d
+    tmp = folder / f"{MANIFEST}.{os.getpid()}.tmp"
     try:
-        return all(any(fnmatch.fnmatchcase(e.name, pat) for pat in patterns)
-                   for e in Path(folder).iterdir())
-    except OSError:
-        return False
+        tmp.write_text(_manifest_body(verb, name, keep_f, keep_d), encoding="utf-8")
+        os.replace(tmp, folder / MANIFEST)
+    except OSError as exc:
+        raise OutputError(f"output folder {folder} cannot be written ({_why(exc)})") from None
+
+
+def remove_own_entries(folder: str | Path, *, verb: str, name=None, manifest: bool = False) -> None:
+    """Remove ``verb``'s files from ``folder`` and its folders that are then empty; the
+    rest stays. The manifest is kept (listing nothing) unless ``manifest``."""
+    folder = Path(folder)
+    files, dirs, _ = _inventory(folder, verb, name)
+    try:
+        for f in sorted(files - {MANIFEST}):
+            (folder / f).unlink()
+        for d in sorted(dirs, key=lambda s: -s.count("/")):
+            try:
+                (folder / d).rmdir()
+            except OSError:
+                pass
+        if manifest:
+            (folder / MANIFEST).unlink(missing_ok=True)
+        else:
+            record_entries(folder, verb=verb, name=name)
+    except OSError as exc:
+        raise OutputError(f"output folder {folder} cannot be written ({_why(exc)})") from None

@@ -22,8 +22,9 @@ for ``precision="double"`` and is then judged on the double library alone (the
 emulated board runs it in software double).
 The folder is built beside ``DIR`` under a temporary name and renamed into place
 when the run completes (PASS, WARN or FAIL: a FAIL keeps its evidence); a user
-error or a crash leaves nothing behind. An existing ``DIR`` is replaced only when it
-holds an earlier run of the same plant.
+error or a crash leaves nothing behind. In an existing ``DIR`` only the files of an
+earlier run of the same plant are replaced (its manifest lists them); a folder holding
+anything else is refused unless ``force`` (:mod:`ude_design.outdir`).
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ from .report.figures import case_figure
 from .sim.metrics import case_metrics
 from .pipeline import design_of
 from .model.plantfile import load_plant_file
-from .outdir import check_output_target, holds_only, output_folder
+from .outdir import check_output_target, output_folder
 from .report.cases import CaseOutcome, _output_units, eigen_table, metrics_table
 from .report.design_figures import design_figures
 from .sim.scenario import scenario_from_table, with_duration
@@ -60,11 +61,12 @@ PRECISIONS = {"both": ("double", "float"), "double": ("double",), "float": ("flo
 
 def run_main(plant: str, out_dir=None, *, progress=print, duration: float | None = None,
              verify_samples: int | None = None, target: bool = True, precision: str = "both",
-             **overrides) -> dict:
+             force: bool = False, **overrides) -> dict:
     """Run the whole pipeline; returns the summary dict (also written as files).
 
     ``precision``: ``"both"`` (default), ``"double"`` or ``"float"``, the C libraries
-    generated, verified and judged (module docstring)."""
+    generated, verified and judged (module docstring). ``force``: write into a folder
+    holding other files (they stay, none is replaced: :mod:`ude_design.outdir`)."""
     from .errors import VerificationError
     if precision not in PRECISIONS:
         raise VerificationError(f"--precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
@@ -79,8 +81,7 @@ def run_main(plant: str, out_dir=None, *, progress=print, duration: float | None
     if verify_samples:
         settings = replace(settings, samples=verify_samples)
     final = Path(out_dir) if out_dir else Path("out") / name
-    ours = _ours(name)
-    check_output_target(final, ours=ours)
+    check_output_target(final, verb="run", name=name, force=force)
     timings = {}
 
     def stage(label):
@@ -94,7 +95,7 @@ def run_main(plant: str, out_dir=None, *, progress=print, duration: float | None
         warnings.simplefilter("ignore")
         st = analyze_stability(d)
     timings["analyse_design_stability"] = time.perf_counter() - t0
-    with output_folder(final, ours=ours) as out:
+    with output_folder(final, verb="run", name=name, force=force) as out:
         summary = _run_stages(pf, d, st, scenario, settings, out, final, target, progress, stage,
                               timings, t_start, PRECISIONS[precision])
     return summary
@@ -263,24 +264,3 @@ def _report_md(pf, d, st, o, host, target_result, target_note, scenario, verdict
               "(see their headers)",
               "- `summary.json` (the verdict), `design.json`, `metrics.json`, `verification.json`", ""]
     return "\n".join(lines) + "\n"
-
-
-#: What a run folder holds (anything else makes the folder foreign, not replaced).
-RUN_ENTRIES = ("c", "design.json", "metrics.json", "report.md", "summary.json",
-               "verification.json", "*.png", "*.svg")
-
-
-def _ours(name: str):
-    """Whether an existing folder holds an earlier run of plant ``name`` and nothing else
-    (it may then be replaced)."""
-    def ours(folder: Path) -> bool:
-        if not holds_only(folder, RUN_ENTRIES):
-            return False
-        for marker in ("summary.json", "design.json"):
-            try:
-                if json.loads((folder / marker).read_text()).get("name") == name:
-                    return True
-            except (OSError, ValueError, AttributeError):
-                continue
-        return False
-    return ours

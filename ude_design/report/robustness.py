@@ -316,6 +316,10 @@ def write_report(result, out_dir: str | Path | None = None) -> list:
         figs.append(("map", grid2d_figure(result), "the metrics over the grid"))
     if result.worst is not None:
         figs.append(("worst", worst_figure(result), "the worst sample"))
+    # listed in the campaign folder's manifest before they are written (ude_design.outdir)
+    from ..outdir import record_entries
+    record_entries(out, verb="robustness",
+                   files=["report.md", *(f"{name}_robustness_{key}.png" for key, _, _ in figs)])
     paths = []
     for key, fig, _ in figs:
         p = out / f"{name}_robustness_{key}.png"

@@ -32,7 +32,6 @@ import hashlib
 import json
 import math
 import os
-import shutil
 import time
 import tomllib
 from dataclasses import dataclass, field
@@ -43,7 +42,7 @@ import numpy as np
 from ... import __version__
 from ...errors import SimulationError, UdeDesignError
 from ...model.plantfile import load_plant_file, parse_plant_file, resolve_plant_source
-from ...outdir import check_output_target, holds_only
+from ...outdir import check_output_target, record_entries, remove_own_entries
 from ..scenario import cases_from_table, scenario_from_table
 from .context import DesignContext
 from .draws import sample_values
@@ -176,15 +175,21 @@ def _ckpt_dir(out: Path) -> Path:
     return out / "checkpoint"
 
 
-def _ours(folder: Path) -> bool:
-    """Whether ``folder`` was written by a campaign and holds nothing else (it may then be
-    replaced or resumed)."""
-    return (((folder / "robustness.json").is_file() or (_ckpt_dir(folder) / "campaign.json").is_file())
-            and holds_only(folder, ("robustness.json", "report.md", "*_robustness_*.png", "checkpoint")))
+#: The verb's name in the folder's manifest (:mod:`ude_design.outdir`).
+VERB = "robustness"
 
 
-def _write_json(path: Path, obj) -> None:
+def _listed_tmp(out: Path, path: Path) -> Path:
+    """The temporary name of ``path``, and both names recorded in ``out``'s manifest
+    before anything is written (an interrupted campaign leaves nothing unlisted)."""
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    record_entries(out, verb=VERB, files=[path.relative_to(out).as_posix(),
+                                          tmp.relative_to(out).as_posix()])
+    return tmp
+
+
+def _write_json(path: Path, obj, out: Path) -> None:
+    tmp = _listed_tmp(out, path)
     tmp.write_text(json.dumps(obj, allow_nan=False, separators=(",", ":")) + "\n")
     tmp.replace(path)
 
@@ -217,20 +222,22 @@ def _open_checkpoint(out: Path, prep: Prepared, nchunks: int, resume: bool) -> d
                 f"{out} holds an unfinished campaign ({len(list(cdir.glob('chunk-*.json')))} of "
                 f"{meta.get('chunks', '?')} chunks); continue it with --resume, or remove {cdir}")
     if not done:
-        if cdir.exists():
-            shutil.rmtree(cdir)
-        for old in [out / "robustness.json", out / "report.md", *out.glob("*_robustness_*.png")]:
-            if old.is_file():
-                old.unlink()
-        cdir.mkdir(parents=True)
+        # a new campaign: the files of the last one go (those its manifest lists), the
+        # rest stays (with --force; without it check_output_target refused the folder)
+        remove_own_entries(out, verb=VERB)
+        record_entries(out, verb=VERB, dirs=[cdir.name])
+        try:
+            cdir.mkdir(exist_ok=True)
+        except OSError as exc:
+            raise SimulationError(f"{cdir} cannot be created ({exc.strerror})") from None
     _write_json(meta_path, {"settings_hash": prep.settings_hash, "chunks": nchunks,
-                            "complete": False, "spec": prep.spec.to_dict()})
+                            "complete": False, "spec": prep.spec.to_dict()}, out)
     return done
 
 
 def _save_chunk(out: Path, prep: Prepared, cid: int, records: list) -> None:
     _write_json(_ckpt_dir(out) / f"chunk-{cid:05d}.json",
-                {"settings_hash": prep.settings_hash, "chunk": cid, "records": records})
+                {"settings_hash": prep.settings_hash, "chunk": cid, "records": records}, out)
 
 
 # ------------------------------------------------------------------ executors
@@ -330,7 +337,8 @@ def _executor(workers: int, scheduler: str | None):
 # ------------------------------------------------------------------ the run
 def run_campaign(plant: str, out_dir=None, *, samples: int | None = None, seed: int | None = None,
                  workers: int = 1, scheduler: str | None = None, resume: bool = False,
-                 progress: bool = False, prepared: Prepared | None = None) -> CampaignResult:
+                 progress: bool = False, prepared: Prepared | None = None,
+                 force: bool = False) -> CampaignResult:
     """Run (or resume) the campaign of ``plant``'s ``[robustness]`` table into ``out_dir``.
 
     Parameters
@@ -350,6 +358,9 @@ def run_campaign(plant: str, out_dir=None, *, samples: int | None = None, seed: 
         Draw a progress bar on stderr.
     prepared : Prepared, optional
         A campaign already prepared by :func:`prepare_campaign` (skips preparing it again).
+    force : bool
+        Write into a folder holding files of the user's: they stay, and none is
+        replaced (:mod:`ude_design.outdir`).
 
     Returns
     -------
@@ -372,16 +383,19 @@ def run_campaign(plant: str, out_dir=None, *, samples: int | None = None, seed: 
     base = prep.base
     out = Path(out_dir) if out_dir else Path("out") / f"{base.design.name}_robustness"
     plan = _plan(prep)
-    check_output_target(out, ours=_ours)
+    check_output_target(out, verb=VERB, force=force)
     if resume and not (_ckpt_dir(out) / "campaign.json").is_file():
         raise SimulationError(
             f"--resume: {out} holds no campaign to resume (no {_ckpt_dir(out) / 'campaign.json'}); "
             "give the -o folder of the interrupted campaign, or run without --resume")
     # the executor first: a scheduler that cannot be reached writes nothing
     ex = _executor(workers, scheduler)
+    created = _missing_folders(out)
+    fresh = True
     try:                # the executor is stopped on every way out, a Ctrl-C anywhere included
         out.mkdir(parents=True, exist_ok=True)
         done = _open_checkpoint(out, prep, len(plan), resume)
+        fresh = not done
         pending = [p for p in plan if p[0] not in done]
         bar = Progress(spec.samples, "samples", enabled=progress)
         bar.begin(sum(len(r) for r in done.values()))
@@ -431,6 +445,8 @@ def run_campaign(plant: str, out_dir=None, *, samples: int | None = None, seed: 
                 f"interrupted: {len(done)} of {len(plan)} chunks are saved in {_ckpt_dir(out)}; "
                 "continue with --resume", signal_interrupt=True) from None
         except UdeDesignError:
+            if fresh:       # refused on the way (a design point, a bad value): nothing stays
+                _discard(out, created)
             raise
         except Exception as exc:
             from concurrent.futures.process import BrokenProcessPool
@@ -457,16 +473,39 @@ def run_campaign(plant: str, out_dir=None, *, samples: int | None = None, seed: 
     worst = worst_trajectory(prep, records, summary["worst"])
     summary["seconds"] = time.perf_counter() - t_start
     doc = {"summary": summary, "linear_boundary": boundary, "samples": records}
-    _write_json_pretty(out / "robustness.json", doc)
+    _write_json_pretty(out / "robustness.json", doc, out)
     meta_path = _ckpt_dir(out) / "campaign.json"
     _write_json(meta_path, {"settings_hash": prep.settings_hash, "chunks": len(plan),
-                            "complete": True, "spec": spec.to_dict()})
+                            "complete": True, "spec": spec.to_dict()}, out)
     return CampaignResult(prepared=prep, out_dir=out, summary=summary, samples=records,
                           boundary=boundary, worst=worst)
 
 
-def _write_json_pretty(path: Path, obj) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+def _missing_folders(out: Path) -> list:
+    """``out`` and its ancestors that do not exist yet (deepest first)."""
+    missing = []
+    p = out
+    while not p.exists() and p != p.parent:
+        missing.append(p)
+        p = p.parent
+    return missing
+
+
+def _discard(out: Path, created: list) -> None:
+    """Remove what a refused new campaign wrote into ``out``, and the folders it created."""
+    try:
+        remove_own_entries(out, verb=VERB, manifest=True)
+    except UdeDesignError:
+        return
+    for p in created:
+        try:
+            p.rmdir()
+        except OSError:
+            break
+
+
+def _write_json_pretty(path: Path, obj, out: Path) -> None:
+    tmp = _listed_tmp(out, path)
     tmp.write_text(json.dumps(obj, indent=1, allow_nan=False) + "\n")
     tmp.replace(path)
 

@@ -292,6 +292,35 @@ def test_output_folder_with_foreign_files(tmp_path, monkeypatch, capsys, verb):
     assert_rule(capsys, argv, "thesis.tex", tmp_path, {"mine", "mine/thesis.tex"})
 
 
+@pytest.mark.parametrize("verb", ["generate", "run", "report", "compare", "design"])
+def test_output_is_the_current_folder(tmp_path, monkeypatch, capsys, verb):
+    # refused before any work (it failed with "Device or resource busy" once all was done)
+    here = tmp_path / "here"
+    here.mkdir()
+    monkeypatch.chdir(here)
+    argv = [verb] + ([] if verb == "report" else ["wing-rock"]) + [
+        "--plot" if verb == "design" else "-o", "."]
+    assert_rule(capsys, argv, "output folder . is the current folder or holds it", tmp_path,
+                {"here"})
+
+
+def test_a_refused_robustness_campaign_leaves_no_folder(tmp_path, monkeypatch, capsys):
+    # a grid point's sample time is refused by the design of that point, after the
+    # campaign has started: what it wrote goes, and the folders it created
+    import robustness_plants as rp
+    monkeypatch.chdir(tmp_path)
+    plant = rp.write(tmp_path, rp.DOUBLE_INTEGRATOR, """
+[robustness.grid]
+sample_time = { min = 1e-12, max = 0.002, points = 2 }
+""")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        rc = main(["robustness", str(plant), "-o", "new/rb", "--workers", "1"])
+    lines = capsys.readouterr().err.splitlines()
+    assert rc == 2 and len(lines) == 1 and "sample_time = 1e-12 s is outside" in lines[0], lines
+    assert tree(tmp_path) == {"plant.toml"}
+
+
 # ------------------------------------------------------------- verify --library
 @pytest.fixture(scope="module")
 def libraries(tmp_path_factory):
@@ -419,7 +448,7 @@ def test_api(tmp_path, monkeypatch, key, call):
 
 
 def test_catalogue_size():
-    cli_cases = 2 * len(PLANT_FILES) + len(COMMAND_LINES) + 4 + 3 + 2 + 2 + 4 + 3 + 1 + 1
+    cli_cases = 2 * len(PLANT_FILES) + len(COMMAND_LINES) + 4 + 3 + 2 + 2 + 4 + 3 + 1 + 1 + 5 + 1
     assert cli_cases >= 60 and len(API) >= 30
 
 

@@ -355,7 +355,8 @@ def test_design_plot_option(tmp_path, capsys):
     assert cli.main(["design", "wing-rock", "--plot", str(out)]) == 0
     text = capsys.readouterr().out
     files = sorted(p.name for p in out.iterdir())
-    assert files == ["wing_rock_loop_u.png", "wing_rock_poles.png", "wing_rock_zplane.png"]
+    assert files == [".ude-design-files.json",      # the manifest of what design --plot wrote
+                     "wing_rock_loop_u.png", "wing_rock_poles.png", "wing_rock_zplane.png"]
     assert f"figures in {out}/" in text and "wing_rock_poles.png" in text
     assert cli.main(["design", "wing-rock", "-o", str(tmp_path / "svg"), "--json",
                      "--figure-format", "svg"]) == 0

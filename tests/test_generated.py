@@ -21,6 +21,7 @@ from pathlib import Path
 import pytest
 
 from ude_design.cli import main
+from ude_design.outdir import MANIFEST
 from ude_design.errors import CodegenError
 from ude_design.codegen.export import generate_library, write_library
 from ude_design.pipeline import load_design
@@ -50,10 +51,15 @@ def committed(folder: str, precision: str) -> Path:
     return GENERATED / folder / precision
 
 
-def assert_same_tree(a: Path, b: Path) -> None:
-    names_a = sorted(p.name for p in a.iterdir())
-    names_b = sorted(p.name for p in b.iterdir())
+def assert_same_tree(a: Path, b: Path, *, manifest: bool = False) -> None:
+    """The library files of ``a`` and ``b`` are the same; with ``manifest``, ``a`` also
+    holds the output folder's manifest, listing exactly them (``ude-design generate``
+    writes it; ``write_library`` does not)."""
+    names_a = sorted(p.name for p in a.iterdir() if p.name != MANIFEST)
+    names_b = sorted(p.name for p in b.iterdir() if p.name != MANIFEST)
     assert names_a == names_b, (a, b)
+    if manifest:
+        assert json.loads((a / MANIFEST).read_text())["files"] == names_a
     for name in names_a:
         assert (a / name).read_bytes() == (b / name).read_bytes(), f"{a / name} != {b / name}"
 
@@ -97,7 +103,7 @@ def processes(tmp_path_factory):
 def test_api_regenerates_committed(designs, tmp_path, plant, folder, precision):
     lib = generate_library(designs[plant], precision)
     ref = committed(folder, precision)
-    assert set(lib.files) == FILES[folder] == {p.name for p in ref.iterdir()}
+    assert set(lib.files) == FILES[folder] == {p.name for p in ref.iterdir()} - {MANIFEST}
     for name, text in lib.files.items():
         assert text.encode() == (ref / name).read_bytes(), name
     write_library(lib, tmp_path / "out")
@@ -110,7 +116,7 @@ def test_cli_regenerates_committed(processes, plant, folder, precision):
     out, rc, stdout, stderr = processes[("cli", folder, precision)]
     assert rc == 0, stderr
     assert stdout.startswith(f"wrote {len(FILES[folder])} files to {out}/")
-    assert_same_tree(out, committed(folder, precision))
+    assert_same_tree(out, committed(folder, precision), manifest=True)
 
 
 @pytest.mark.slow
@@ -200,8 +206,10 @@ def test_write_overwrites_own_output(tmp_path, wing_rock_lib, designs):
 
 
 def assert_same_tree_except(d: Path, ref: Path, extra: set) -> None:
-    assert {p.name for p in d.iterdir()} == {p.name for p in ref.iterdir()} | extra
+    assert {p.name for p in d.iterdir()} == {p.name for p in ref.iterdir()} - {MANIFEST} | extra
     for p in ref.iterdir():
+        if p.name == MANIFEST:
+            continue
         assert filecmp.cmp(p, d / p.name, shallow=False), p.name
 
 
@@ -215,13 +223,17 @@ def test_cli_refuses_with_one_error_line(tmp_path, capsys):
     assert len(lines) == 1 and lines[0].startswith("error: ") and "wing_rock.h" in lines[0]
     assert "Traceback" not in captured.err and captured.out == ""
     assert (d / "wing_rock.h").read_text() == "/* mine */\n"
-    # --force overwrites
-    assert main(["generate", "wing-rock", "-o", str(d), "--force"]) == 0
-    capsys.readouterr()
-    assert_same_tree(d, committed("wing_rock", "double"))
-    # and its own output again without --force
+    # --force never replaces a file it did not write: refused in one line too
+    assert main(["generate", "wing-rock", "-o", str(d), "--force"]) == 2
+    lines = capsys.readouterr().err.splitlines()
+    assert len(lines) == 1 and "wing_rock.h" in lines[0] and "--force" in lines[0]
+    assert (d / "wing_rock.h").read_text() == "/* mine */\n"
+    # its own output it replaces without --force (the manifest lists it)
+    (d / "wing_rock.h").unlink()
+    assert main(["generate", "wing-rock", "-o", str(d)]) == 0
+    assert_same_tree(d, committed("wing_rock", "double"), manifest=True)
     assert main(["generate", "wing-rock", "-o", str(d), "--precision", "float"]) == 0
-    assert_same_tree(d, committed("wing_rock", "float"))
+    assert_same_tree(d, committed("wing_rock", "float"), manifest=True)
 
 
 def test_generate_warns_when_the_linear_verdict_fails(tmp_path, capsys):

@@ -1,22 +1,35 @@
 """The atomic output-folder helper (ude_design.outdir)."""
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
 import pytest
 
 from ude_design.errors import OutputError, UdeDesignError
-from ude_design.outdir import check_output_target, output_folder
+from ude_design.outdir import MANIFEST, check_output_target, output_folder
 
 
 def listing(root):
-    return sorted(str(p.relative_to(root)) for p in root.rglob("*"))
+    """Every entry under ``root`` but the manifests (checked on their own below)."""
+    return sorted(str(p.relative_to(root)) for p in root.rglob("*") if p.name != MANIFEST)
+
+
+def own(target, files, dirs=()) -> None:
+    """Make ``target`` look written by the verb ``test``: the files exist, the manifest
+    lists them."""
+    for f in files:
+        (target / f).parent.mkdir(parents=True, exist_ok=True)
+        (target / f).write_text("old")
+    (target / MANIFEST).write_text(json.dumps({
+        "format": "ude-design output folder", "version": 1, "verb": "test", "name": None,
+        "files": list(files), "dirs": list(dirs)}))
 
 
 def test_new_folder_appears_only_at_the_end(tmp_path):
     target = tmp_path / "a" / "b" / "out"
-    with output_folder(target) as tmp:
+    with output_folder(target, verb="test") as tmp:
         assert tmp.parent == target.parent and tmp.is_dir() and not any(tmp.iterdir())
         (tmp / "x.txt").write_text("1")
         (tmp / "sub").mkdir()
@@ -32,7 +45,7 @@ def test_new_folder_appears_only_at_the_end(tmp_path):
 def test_failure_leaves_nothing(tmp_path, exc):
     target = tmp_path / "new" / "deeper" / "out"
     with pytest.raises(type(exc)):
-        with output_folder(target) as tmp:
+        with output_folder(target, verb="test") as tmp:
             (tmp / "half.txt").write_text("half")
             raise exc
     assert listing(tmp_path) == []          # the parents it created are gone too
@@ -41,9 +54,9 @@ def test_failure_leaves_nothing(tmp_path, exc):
 def test_failure_keeps_an_existing_folder_as_it_was(tmp_path):
     target = tmp_path / "out"
     target.mkdir()
-    (target / "report.md").write_text("old")
+    own(target, ["report.md"])
     with pytest.raises(RuntimeError):
-        with output_folder(target, ours=lambda d: (d / "report.md").exists()) as tmp:
+        with output_folder(target, verb="test") as tmp:
             (tmp / "report.md").write_text("new")
             raise RuntimeError("crash")
     assert listing(tmp_path) == ["out", "out/report.md"]
@@ -53,27 +66,28 @@ def test_failure_keeps_an_existing_folder_as_it_was(tmp_path):
 def test_keep_on_failure(tmp_path):
     target = tmp_path / "out"
     with pytest.raises(RuntimeError):
-        with output_folder(target, keep_on_failure=True) as tmp:
+        with output_folder(target, verb="test", keep_on_failure=True) as tmp:
             (tmp / "evidence.json").write_text("{}")
             raise RuntimeError("verification failed")
     assert listing(tmp_path) == ["out", "out/evidence.json"]
+    assert json.loads((target / MANIFEST).read_text())["files"] == ["evidence.json"]
 
 
 def test_replaces_its_own_folder_and_drops_stale_files(tmp_path):
     target = tmp_path / "out"
     target.mkdir()
-    (target / "report.md").write_text("old")
-    (target / "stale.png").write_text("old")
-    with output_folder(target, ours=lambda d: (d / "report.md").exists()) as tmp:
+    own(target, ["report.md", "stale.png", "sub/stale.txt"], dirs=["sub"])
+    with output_folder(target, verb="test") as tmp:
         (tmp / "report.md").write_text("new")
     assert listing(tmp_path) == ["out", "out/report.md"]
     assert (target / "report.md").read_text() == "new"
+    assert json.loads((target / MANIFEST).read_text())["files"] == ["report.md"]
 
 
 def test_empty_existing_folder_is_used(tmp_path):
     target = tmp_path / "out"
     target.mkdir()
-    with output_folder(target) as tmp:
+    with output_folder(target, verb="test") as tmp:
         (tmp / "a").write_text("a")
     assert listing(tmp_path) == ["out", "out/a"]
 
@@ -84,7 +98,7 @@ def test_foreign_files_refused_before_the_work(tmp_path):
     (target / "thesis.tex").write_text("mine")
     ran = []
     with pytest.raises(OutputError, match=r"holds files this command did not write \(thesis.tex\)"):
-        with output_folder(target, ours=lambda d: (d / "report.md").exists()):
+        with output_folder(target, verb="test"):
             ran.append(1)
     assert ran == []
     assert listing(tmp_path) == ["out", "out/thesis.tex"]
@@ -92,26 +106,142 @@ def test_foreign_files_refused_before_the_work(tmp_path):
 
 def test_force_merges_and_keeps_foreign_files(tmp_path):
     target = tmp_path / "out"
-    (target / "sub").mkdir(parents=True)
+    target.mkdir()
+    own(target, ["a.h", "sub/old.txt"], dirs=["sub"])
     (target / "thesis.tex").write_text("mine")
-    (target / "a.h").write_text("old")
-    (target / "sub" / "old.txt").write_text("old")
-    with output_folder(target, force=True) as tmp:
+    (target / "sub" / "mine.txt").write_text("mine")
+    with output_folder(target, verb="test", force=True) as tmp:
         (tmp / "a.h").write_text("new")
         (tmp / "sub").mkdir()
         (tmp / "sub" / "new.txt").write_text("new")
-    assert listing(tmp_path) == ["out", "out/a.h", "out/sub", "out/sub/new.txt", "out/thesis.tex"]
+    assert listing(tmp_path) == ["out", "out/a.h", "out/sub", "out/sub/mine.txt", "out/sub/new.txt",
+                                 "out/thesis.tex"]
     assert (target / "a.h").read_text() == "new"
+    assert (target / "thesis.tex").read_text() == (target / "sub" / "mine.txt").read_text() == "mine"
+    assert json.loads((target / MANIFEST).read_text())["files"] == ["a.h", "sub/new.txt"]
+
+
+@pytest.mark.parametrize("mine", ["a.h", "a.h/keep.txt", "sub"])
+def test_force_never_replaces_a_foreign_entry_in_the_way(tmp_path, mine):
+    # a file of the same name, a folder named like a file, a file where a folder goes
+    target = tmp_path / "out"
+    (target / mine).parent.mkdir(parents=True, exist_ok=True)
+    (target / mine).write_text("mine")
+    ran = []
+    with pytest.raises(OutputError, match=r"in the way of its files.*not even with --force"):
+        with output_folder(target, verb="test", force=True) as tmp:
+            ran.append(1)
+            (tmp / "a.h").write_text("new")
+            (tmp / "sub").mkdir()
+            (tmp / "sub" / "b.h").write_text("new")
+    assert ran == [1]                      # found when the files are known: at the end
+    assert (target / mine).read_text() == "mine"
+    assert listing(tmp_path) == ["out", *(f"out/{p}" for p in
+                                          sorted({*Path(mine).parents, Path(mine)} - {Path(".")}))]
+    # the same, known before the work
+    with pytest.raises(OutputError, match="in the way"):
+        check_output_target(target, verb="test", force=True, files=["a.h", "sub/b.h"])
+
+
+def test_a_file_written_meanwhile_is_kept(tmp_path):
+    target = tmp_path / "out"
+    target.mkdir()
+    own(target, ["report.md", "old.png"])
+    with output_folder(target, verb="test") as tmp:
+        (tmp / "report.md").write_text("new")
+        (target / "photo.png").write_text("the user's, while the verb runs")
+    assert (target / "photo.png").read_text() == "the user's, while the verb runs"
+    assert listing(tmp_path) == ["out", "out/photo.png", "out/report.md"]
+    # and one in the way of the verb's files is not replaced: nothing is moved
+    with pytest.raises(OutputError, match="appeared while it ran"):
+        with output_folder(target, verb="test", force=True) as tmp:
+            (tmp / "report.md").write_text("newer")
+            (tmp / "summary.json").write_text("{}")
+            (target / "summary.json").write_text("the user's")
+    assert (target / "summary.json").read_text() == "the user's"
+    assert (target / "report.md").read_text() == "new"
+    assert listing(tmp_path) == ["out", "out/photo.png", "out/report.md", "out/summary.json"]
+
+
+def test_a_folder_created_meanwhile_is_merged_into(tmp_path):
+    target = tmp_path / "out"
+    with output_folder(target, verb="test") as tmp:
+        (tmp / "report.md").write_text("new")
+        target.mkdir()
+        (target / "notes.txt").write_text("mine")
+    assert listing(tmp_path) == ["out", "out/notes.txt", "out/report.md"]
+
+
+@pytest.mark.parametrize("entry", ["../victim.txt", "/etc/hostname", "a/../../victim.txt", ""])
+def test_a_manifest_never_names_files_outside_its_folder(tmp_path, entry):
+    victim = tmp_path / "victim.txt"
+    victim.write_text("keep")
+    target = tmp_path / "out"
+    target.mkdir()
+    (target / "report.md").write_text("old")
+    (target / MANIFEST).write_text(json.dumps({
+        "format": "ude-design output folder", "verb": "test", "files": ["report.md", entry]}))
+    with pytest.raises(OutputError, match="did not write"):      # the manifest is not ours
+        check_output_target(target, verb="test")
+    # with --force too, that manifest is not replaced: it is not the verb's
+    with pytest.raises(OutputError, match=MANIFEST):
+        with output_folder(target, verb="test", force=True) as tmp:
+            (tmp / "other.md").write_text("new")
+    assert victim.read_text() == "keep" and (target / "report.md").read_text() == "old"
+    assert listing(tmp_path) == ["out", "out/report.md", "victim.txt"]
+
+
+def test_a_link_is_never_followed_nor_removed(tmp_path):
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    (outside / "a.h").write_text("keep")
+    target = tmp_path / "out"
+    target.mkdir()
+    own(target, ["b.h"])
+    (target / "sub").symlink_to(outside)
+    with pytest.raises(OutputError, match=r"\(sub\)"):
+        check_output_target(target, verb="test")
+    # listed as the verb's, a link is still not its file
+    (target / "lnk").symlink_to(outside / "a.h")
+    (target / MANIFEST).write_text(json.dumps({
+        "format": "ude-design output folder", "verb": "test",
+        "files": ["b.h", "sub/a.h", "lnk"], "dirs": ["sub"]}))
+    with pytest.raises(OutputError, match="lnk, sub"):
+        check_output_target(target, verb="test")
+    with output_folder(target, verb="test", force=True) as tmp:
+        (tmp / "b.h").write_text("new")
+    assert (outside / "a.h").read_text() == "keep"
+    assert (target / "sub").is_symlink() and (target / "lnk").is_symlink()
+
+
+def test_another_verbs_folder_is_foreign(tmp_path):
+    target = tmp_path / "out"
+    target.mkdir()
+    own(target, ["report.md"])
+    with pytest.raises(OutputError, match="written by ude-design test"):
+        check_output_target(target, verb="run")
+    with pytest.raises(OutputError, match="in the way"):      # its manifest and report.md
+        with output_folder(target, verb="run", force=True) as tmp:
+            (tmp / "report.md").write_text("new")
+    assert (target / "report.md").read_text() == "old"
+
+
+def test_the_current_folder_is_refused(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    for t in (".", str(tmp_path), "..", "/"):
+        with pytest.raises(OutputError, match="is the current folder or holds it"):
+            check_output_target(t, verb="test")
+    assert listing(tmp_path) == []
 
 
 def test_target_is_a_file(tmp_path):
     f = tmp_path / "file"
     f.write_text("x")
     with pytest.raises(OutputError, match="exists and is not a folder"):
-        with output_folder(f):
+        with output_folder(f, verb="test"):
             pass
     with pytest.raises(OutputError, match="is not a folder"):
-        with output_folder(f / "under" / "it"):
+        with output_folder(f / "under" / "it", verb="test"):
             pass
     assert listing(tmp_path) == ["file"]
 
@@ -122,14 +252,14 @@ def test_pseudo_file_systems(where):
     if not os.path.isdir(os.path.dirname(where)):
         pytest.skip("no such file system here")
     with pytest.raises(OutputError, match="output folder"):
-        with output_folder(where):
+        with output_folder(where, verb="test"):
             pass
     assert not os.path.exists(where)
 
 
 def _refused_as_not_writable(target) -> bool:
     try:
-        with output_folder(target):
+        with output_folder(target, verb="test"):
             pass
     except OutputError as exc:
         return "not writable" in str(exc)
@@ -192,16 +322,23 @@ def test_generate_replaces_its_library_and_keeps_other_files(tmp_path, capsys):
     from ude_design.cli import main
     out = tmp_path / "lib"
     assert main(["generate", "wing-rock", "-o", str(out)]) == 0
-    (out / "notes.txt").write_text("mine")
     assert main(["generate", "wing-rock", "-o", str(out), "--precision", "float"]) == 0
+    assert "typedef float wing_rock_real;" in (out / "wing_rock.h").read_text()
+    (out / "notes.txt").write_text("mine")
+    # a file of the user's beside the library: refused, unless --force (which keeps it)
+    assert main(["generate", "wing-rock", "-o", str(out)]) == 2
+    assert "notes.txt" in capsys.readouterr().err
+    assert main(["generate", "wing-rock", "-o", str(out), "--force"]) == 0
     assert (out / "notes.txt").read_text() == "mine"
-    assert "typedef float wing_rock_real;" in (out / "wing_rock.h").read_text()
+    assert "typedef double wing_rock_real;" in (out / "wing_rock.h").read_text()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["lib"]     # no temporary folder left
-    # a folder of another library, or of foreign files, is refused
-    assert main(["generate", "srv02", "-o", str(out)]) == 2
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "holds files this command did not write" in err
-    assert "typedef float wing_rock_real;" in (out / "wing_rock.h").read_text()
+    capsys.readouterr()
+    # a folder of another library is refused, with --force too (its files are in the way)
+    for extra in ([], ["--force"]):
+        assert main(["generate", "srv02", "-o", str(out), *extra]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "output folder" in err
+        assert "typedef double wing_rock_real;" in (out / "wing_rock.h").read_text()
 
 
 # ------------------------------------------ a verb's marker beside the user's own files
@@ -240,3 +377,9 @@ def test_a_marker_beside_the_users_files_is_not_ours(tmp_path, capsys, verb, mar
     assert rc == 2, err
     assert len(err) == 1 and "holds files this command did not write" in err[0], err
     assert _tree(folder) == before                     # nothing deleted, nothing added
+    # a marker alone (no .ude-design-files.json listing it) is not the verb's either
+    (folder / "main.c").unlink()
+    before = _tree(folder)
+    assert main([verb, str(examples / plant), "-o", str(folder)]) == 2
+    assert "holds files this command did not write" in capsys.readouterr().err
+    assert _tree(folder) == before

@@ -180,7 +180,8 @@ def test_report_svg(files, tmp_path, capsys):
     assert main(["report", str(files / "tank.toml"), "-o", str(out), "--duration", "0.2",
                  "--figure-format", "svg"]) == 0
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["metrics.json", "report.md", "tank_main.svg", "tank_main_loop_q.svg",
+    assert names == [".ude-design-files.json", "metrics.json", "report.md", "tank_main.svg",
+                     "tank_main_loop_q.svg",
                      "tank_main_poles.svg", "tank_main_zplane.svg"]
     assert "(tank_main_poles.svg)" in (out / "report.md").read_text()
 
@@ -193,7 +194,9 @@ def test_generate_json_lists_what_was_written(tmp_path, capsys, precision):
     body = json.loads(capsys.readouterr().out)
     assert body["precision"] == precision and body["name"] == "wing_rock"
     assert body["output"] == str(out)
-    on_disk = sorted(p.name for p in out.iterdir())
+    # the library's files; beside them only the folder's manifest (docs/errors.md)
+    on_disk = sorted(p.name for p in out.iterdir() if p.name != ".ude-design-files.json")
+    assert (out / ".ude-design-files.json").is_file()
     assert sorted(f["name"] for f in body["files"]) == on_disk
     for f in body["files"]:
         data = (out / f["name"]).read_bytes()

@@ -121,6 +121,29 @@ def test_force_merges_and_keeps_foreign_files(tmp_path):
     assert json.loads((target / MANIFEST).read_text())["files"] == ["a.h", "sub/new.txt"]
 
 
+def test_force_writes_into_a_folder_of_the_users(tmp_path):
+    target = tmp_path / "out"
+    (target / "sub").mkdir(parents=True)
+    (target / "sub" / "mine.txt").write_text("mine")
+    with output_folder(target, verb="test", force=True) as tmp:
+        (tmp / "sub").mkdir()
+        (tmp / "sub" / "b.h").write_text("new")
+    assert listing(tmp_path) == ["out", "out/sub", "out/sub/b.h", "out/sub/mine.txt"]
+    body = json.loads((target / MANIFEST).read_text())
+    assert body["files"] == ["sub/b.h"] and body["dirs"] == []      # sub/ stays the user's
+    # the next run replaces b.h, and leaves sub/ (and mine.txt) where they are
+    with output_folder(target, verb="test", force=True) as tmp:
+        (tmp / "c.h").write_text("new")
+    assert listing(tmp_path) == ["out", "out/c.h", "out/sub", "out/sub/mine.txt"]
+    # emptied, sub/ is still the user's folder: foreign, never removed
+    (target / "sub" / "mine.txt").unlink()
+    with pytest.raises(OutputError, match=r"did not write \(sub/\)"):
+        check_output_target(target, verb="test")
+    with output_folder(target, verb="test", force=True) as tmp:
+        (tmp / "c.h").write_text("newer")
+    assert listing(tmp_path) == ["out", "out/c.h", "out/sub"]
+
+
 @pytest.mark.parametrize("mine", ["a.h", "a.h/keep.txt", "sub"])
 def test_force_never_replaces_a_foreign_entry_in_the_way(tmp_path, mine):
     # a file of the same name, a folder named like a file, a file where a folder goes
@@ -153,7 +176,7 @@ def test_a_file_written_meanwhile_is_kept(tmp_path):
     assert (target / "photo.png").read_text() == "the user's, while the verb runs"
     assert listing(tmp_path) == ["out", "out/photo.png", "out/report.md"]
     # and one in the way of the verb's files is not replaced: nothing is moved
-    with pytest.raises(OutputError, match="appeared while it ran"):
+    with pytest.raises(OutputError, match=r"summary.json is not this command's"):
         with output_folder(target, verb="test", force=True) as tmp:
             (tmp / "report.md").write_text("newer")
             (tmp / "summary.json").write_text("{}")

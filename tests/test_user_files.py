@@ -201,6 +201,14 @@ def test_robustness_keeps_notes_in_its_checkpoint_folder(tmp_path, capsys):
     # the forced run is a new campaign of the same settings: the same records
     assert json.loads((rb / "robustness.json").read_bytes())["samples"] == \
         json.loads(results)["samples"]
+    # a file of the user's named like one the campaign writes: refused, with --force too
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "report.md").write_bytes(b"# my report\n")
+    for extra in ([], ["--force"]):
+        assert main(["robustness", str(plant), "-o", str(mine), "--workers", "1", *extra]) == 2
+        assert "report.md" in _one_error_line(capsys)
+        assert _tree(mine) == {"report.md": b"# my report\n"}
 
 
 # --------------------------------------------------------------------- design --plot

@@ -162,19 +162,33 @@ def _names(entries: list[str], limit: int = 5) -> str:
     return ", ".join(entries[:limit]) + more
 
 
-def _in_the_way(path: Path, own_files: set, foreign: list, files: Iterable[str]) -> list[str]:
-    """The foreign entries of ``path`` at (or on the way to) one of the paths ``files``."""
-    foreign_set = {f.rstrip("/") for f in foreign}
-    hit = []
+def _in_the_way(path: Path, own_files: set, files: Iterable[str] = (),
+               dirs: Iterable[str] = ()) -> list[str]:
+    """The entries of ``path`` that are not the verb's and stand where it writes one of
+    ``files`` (relative paths) or needs one of ``dirs``: a file or link of the user's at
+    that path, a folder named like one of its files, a file or link where a folder goes.
+    A folder of the user's where the verb needs a folder is not in the way (the verb's
+    files go into it; it stays the user's)."""
+    hit = set()
+
+    def blocked(rel: str, want_dir: bool) -> None:
+        parts = rel.split("/")
+        for k in range(1, len(parts) + 1):
+            a = "/".join(parts[:k])
+            p = path / a
+            if not (p.exists() or p.is_symlink()):
+                return                      # nothing there, nor below
+            if p.is_symlink() or not p.is_dir():
+                if a not in own_files:
+                    hit.add(a)              # a file or link of the user's
+                return                      # the verb's own file: replaced, or removed first
+            if k == len(parts) and not want_dir:
+                hit.add(a)                  # a folder where a file goes
     for f in files:
-        for p in (*_ancestors(f), f):
-            if p in foreign_set:
-                hit.append(p)
-                break
-            if p in own_files and p != f:
-                break                      # an own file where a folder is needed: it goes
-    # foreign entries below a foreign folder are named by that folder
-    return sorted(set(hit))
+        blocked(f, False)
+    for d in dirs:
+        blocked(d, True)
+    return sorted(hit)
 
 
 def _refuse_in_the_way(path: Path, hit: list[str], when: str) -> None:
@@ -254,7 +268,7 @@ def check_output_target(target: str | Path, *, verb: str | None = None, name=Non
                                   "empty it, or pass --force to write beside them (nothing of "
                                   "theirs is replaced)")
             if files is not None:
-                hit = _in_the_way(path, own_files, foreign, files)
+                hit = _in_the_way(path, own_files, files)
                 if hit:
                     _refuse_in_the_way(path, hit, "")
             if not os.access(path.parent if str(path.parent) else ".", os.W_OK):
@@ -403,10 +417,17 @@ def _commit(tmp: Path, path: Path, verb: str, name) -> None:
             except OSError:
                 if not path.exists():     # not because one appeared meanwhile
                     raise
-        own_files, own_dirs, foreign = _inventory(path, verb, name)
-        hit = _in_the_way(path, own_files, foreign, [*files, *dirs, MANIFEST])
+        own_files, own_dirs, _ = _inventory(path, verb, name)
+        hit = _in_the_way(path, own_files, [*files, MANIFEST], dirs)
         if hit:
-            _refuse_in_the_way(path, hit, " (they appeared while it ran)")
+            _refuse_in_the_way(path, hit, "")
+        old = _read_manifest(path)
+        listed_dirs = old["dirs"] if _matches(old, verb, name) else set()
+        # a folder of the user's that the verb's files go into stays the user's: not listed
+        theirs = {d for d in dirs if (path / d).is_dir() and d not in own_dirs}
+        if theirs:
+            (tmp / MANIFEST).write_text(_manifest_body(verb, name, files, set(dirs) - theirs),
+                                        encoding="utf-8")
         new_files, new_dirs = set(files), set(dirs)
         stale = sorted(own_files - new_files - {MANIFEST})
         # an own file where a folder is now written goes first
@@ -426,7 +447,7 @@ def _commit(tmp: Path, path: Path, verb: str, name) -> None:
         for leftover in path.glob(MANIFEST + ".*.tmp"):
             if _MANIFEST_TMP.fullmatch(leftover.name) and leftover.is_file():
                 leftover.unlink()
-        for d in sorted(own_dirs - new_dirs, key=lambda s: -s.count("/")):
+        for d in sorted((own_dirs & listed_dirs) - new_dirs, key=lambda s: -s.count("/")):
             try:
                 (path / d).rmdir()        # only when empty: a folder with anything in it stays
             except OSError:

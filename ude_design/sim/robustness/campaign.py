@@ -383,7 +383,11 @@ def run_campaign(plant: str, out_dir=None, *, samples: int | None = None, seed: 
     base = prep.base
     out = Path(out_dir) if out_dir else Path("out") / f"{base.design.name}_robustness"
     plan = _plan(prep)
-    check_output_target(out, verb=VERB, force=force)
+    name = base.design.name
+    check_output_target(out, verb=VERB, force=force, files=[
+        "robustness.json", "report.md", "checkpoint/campaign.json",
+        *(f"checkpoint/chunk-{cid:05d}.json" for cid, _, _ in plan),
+        *(f"{name}_robustness_{key}.png" for key in ("montecarlo", "grid", "map", "worst"))])
     if resume and not (_ckpt_dir(out) / "campaign.json").is_file():
         raise SimulationError(
             f"--resume: {out} holds no campaign to resume (no {_ckpt_dir(out) / 'campaign.json'}); "

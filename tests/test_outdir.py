@@ -243,10 +243,13 @@ def test_another_verbs_folder_is_foreign(tmp_path):
     own(target, ["report.md"])
     with pytest.raises(OutputError, match="written by ude-design test"):
         check_output_target(target, verb="run")
-    with pytest.raises(OutputError, match="in the way"):      # its manifest and report.md
-        with output_folder(target, verb="run", force=True) as tmp:
+    ran = []
+    with pytest.raises(OutputError, match=f"{MANIFEST} is not this command's"):
+        with output_folder(target, verb="run", force=True) as tmp:      # refused up front
+            ran.append(1)
             (tmp / "report.md").write_text("new")
-    assert (target / "report.md").read_text() == "old"
+    assert ran == [] and (target / "report.md").read_text() == "old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
 
 
 def test_the_current_folder_is_refused(tmp_path, monkeypatch):

@@ -209,6 +209,14 @@ def test_robustness_keeps_notes_in_its_checkpoint_folder(tmp_path, capsys):
         assert main(["robustness", str(plant), "-o", str(mine), "--workers", "1", *extra]) == 2
         assert "report.md" in _one_error_line(capsys)
         assert _tree(mine) == {"report.md": b"# my report\n"}
+    # the folder of another verb: its manifest is not replaced either
+    other = tmp_path / "other"
+    assert main(["design", INTEGRATOR, "--plot", str(other)]) == 0
+    capsys.readouterr()
+    before = _tree(other)
+    assert main(["robustness", str(plant), "-o", str(other), "--workers", "1", "--force"]) == 2
+    assert MANIFEST in _one_error_line(capsys)
+    assert _tree(other) == before
 
 
 # --------------------------------------------------------------------- design --plot

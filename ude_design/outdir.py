@@ -267,10 +267,11 @@ def check_output_target(target: str | Path, *, verb: str | None = None, name=Non
                                   f"write ({_names(foreign)}){whose}; choose another folder, "
                                   "empty it, or pass --force to write beside them (nothing of "
                                   "theirs is replaced)")
-            if files is not None:
-                hit = _in_the_way(path, own_files, files)
-                if hit:
-                    _refuse_in_the_way(path, hit, "")
+            # the manifest of another verb is never replaced, nor a foreign entry at a
+            # path the verb will write (when it says which)
+            hit = _in_the_way(path, own_files, [MANIFEST, *(files or ())])
+            if hit:
+                _refuse_in_the_way(path, hit, "")
             if not os.access(path.parent if str(path.parent) else ".", os.W_OK):
                 raise OutputError(f"output folder {path}: its parent folder is not writable")
             return path

@@ -42,7 +42,7 @@ import numpy as np
 from ... import __version__
 from ...errors import SimulationError, UdeDesignError
 from ...model.plantfile import load_plant_file, parse_plant_file, resolve_plant_source
-from ...outdir import check_output_target, record_entries, remove_own_entries
+from ...outdir import MANIFEST, check_output_target, record_entries, remove_own_entries
 from ..scenario import cases_from_table, scenario_from_table
 from .context import DesignContext
 from .draws import sample_values
@@ -385,7 +385,7 @@ def run_campaign(plant: str, out_dir=None, *, samples: int | None = None, seed: 
     plan = _plan(prep)
     name = base.design.name
     check_output_target(out, verb=VERB, force=force, files=[
-        "robustness.json", "report.md", "checkpoint/campaign.json",
+        MANIFEST, "robustness.json", "report.md", "checkpoint/campaign.json",
         *(f"checkpoint/chunk-{cid:05d}.json" for cid, _, _ in plan),
         *(f"{name}_robustness_{key}.png" for key in ("montecarlo", "grid", "map", "worst"))])
     if resume and not (_ckpt_dir(out) / "campaign.json").is_file():

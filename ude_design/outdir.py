@@ -65,7 +65,7 @@ from typing import Iterable, Iterator
 from .errors import OutputError
 
 __all__ = ["MANIFEST", "output_folder", "check_output_target", "record_entries",
-           "remove_own_entries", "own_entries"]
+           "remove_own_entries"]
 
 #: The manifest every output folder holds: what the verb wrote there.
 MANIFEST = ".ude-design-files.json"
@@ -459,12 +459,6 @@ def _commit(tmp: Path, path: Path, verb: str, name) -> None:
 
 
 # ------------------------------------------------------------------ in-place writers
-def own_entries(folder: str | Path, *, verb: str, name=None) -> tuple[set, set]:
-    """``(files, dirs)`` of ``verb``'s entries present in ``folder`` (relative paths)."""
-    f, d, _ = _inventory(Path(folder), verb, name)
-    return f - {MANIFEST}, d
-
-
 def record_entries(folder: str | Path, *, verb: str, name=None, files: Iterable[str] = (),
                    dirs: Iterable[str] = ()) -> None:
     """Add ``files`` and ``dirs`` (relative paths) to ``folder``'s manifest, creating it:
@@ -493,16 +487,20 @@ def remove_own_entries(folder: str | Path, *, verb: str, name=None, manifest: bo
     rest stays. The manifest is kept (listing nothing) unless ``manifest``."""
     folder = Path(folder)
     files, dirs, _ = _inventory(folder, verb, name)
+    m = _read_manifest(folder)
+    mine = _matches(m, verb, name)
     try:
         for f in sorted(files - {MANIFEST}):
             (folder / f).unlink()
-        for d in sorted(dirs, key=lambda s: -s.count("/")):
+        # only the folders it lists: one of the user's it wrote into stays
+        for d in sorted(dirs & (m["dirs"] if mine else set()), key=lambda s: -s.count("/")):
             try:
                 (folder / d).rmdir()
             except OSError:
                 pass
         if manifest:
-            (folder / MANIFEST).unlink(missing_ok=True)
+            if mine:
+                (folder / MANIFEST).unlink(missing_ok=True)
         else:
             record_entries(folder, verb=verb, name=name)
     except OSError as exc:

@@ -388,7 +388,10 @@ def _cmd_report(args) -> int:
         e = m["max_abs_error_after_transient"]
         print(f"{m['plant'] + '/' + m['case']:<32} {m['structure']:<18} "
               f"{('%.4g' % e) if e is not None else '-':>24} {m['peak_abs_u']:>10.4g} {m['verdict']}")
-    figures = sorted(p.name for p in out.iterdir() if p.suffix == f".{args.figure_format}")
+    from .outdir import MANIFEST
+    # the figures it wrote (its manifest lists them), not pictures of the user's beside them
+    figures = [f for f in json.loads((out / MANIFEST).read_text())["files"]
+               if f.endswith(f".{args.figure_format}")]
     print(f"wrote {out}/report.md, metrics.json and {len(figures)} figures ({len(outcomes)} cases) in "
           f"{time.perf_counter() - t0:.1f} s")
     return 0

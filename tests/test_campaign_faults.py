@@ -441,7 +441,8 @@ def test_a_second_campaign_on_the_same_folder_is_refused(mc_file, finished, tmp_
     assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
     # once it is free, the campaign runs (and leaves no lock file behind)
     assert main(["robustness", str(mc_file), "-o", str(out), "--workers", "1", "--json"]) == 0
-    assert sorted(p.name for p in out.iterdir()) == ["checkpoint", "dint_robustness_montecarlo.png",
+    assert sorted(p.name for p in out.iterdir()) == [".ude-design-files.json", "checkpoint",
+                                                     "dint_robustness_montecarlo.png",
                                                      "dint_robustness_worst.png", "report.md",
                                                      "robustness.json"]
 

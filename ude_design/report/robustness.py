@@ -323,6 +323,14 @@ def write_report(result, out_dir: str | Path | None = None) -> list:
     name = sm["plant"]
     with matplotlib.rc_context(INERT_TEXT):
         figs = _figures(result, sm)
+    # listed in the campaign folder's manifest before they are written (ude_design.outdir)
+    # (with the temporary names of _atomic, so that a kill mid-write leaves nothing unlisted)
+    import os
+
+    from ..outdir import record_entries
+    own = ["report.md", *(f"{name}_robustness_{key}.png" for key, _, _ in figs)]
+    record_entries(out, verb="robustness",
+                   files=[*own, *(f".{fn}.{os.getpid()}.tmp" for fn in own)])
     paths = []
     for key, fig, _ in figs:
         p = out / f"{name}_robustness_{key}.png"
@@ -395,6 +403,7 @@ def write_report(result, out_dir: str | Path | None = None) -> list:
     rp = out / "report.md"
     text = "\n".join(lines) + "\n"
     _atomic(rp, lambda tmp: tmp.write_text(text))
+    record_entries(out, verb="robustness")      # drops the temporary names, now gone
     return [rp, *paths]
 
 

@@ -44,7 +44,6 @@ import json
 import math
 import os
 import re
-import shutil
 import time
 import tomllib
 from dataclasses import dataclass, field
@@ -56,7 +55,8 @@ import numpy as np
 from ... import __version__
 from ...errors import OutputError, SimulationError, UdeDesignError
 from ...model.plantfile import PlantFile, load_plant_file, parse_plant_file, resolve_plant_source
-from ...outdir import check_output_target, holds_only, write_failure
+from ...outdir import (MANIFEST, check_output_target, record_entries, remove_own_entries,
+                       write_failure)
 from ..scenario import Scenario, cases_from_table, scenario_from_table
 from .context import DesignContext
 from .draws import sample_values
@@ -198,19 +198,26 @@ def _ckpt_dir(out: Path) -> Path:
     return out / "checkpoint"
 
 
-def _ours(folder: Path) -> bool:
-    """Whether ``folder`` was written by a campaign and holds nothing else (it may then be
-    replaced or resumed)."""
-    return (((folder / "robustness.json").is_file() or (_ckpt_dir(folder) / "campaign.json").is_file())
-            and holds_only(folder, ("robustness.json", "report.md", "*_robustness_*.png", "checkpoint")))
+#: The verb's name in the folder's manifest (:mod:`ude_design.outdir`).
+VERB = "robustness"
 
 
-def _write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` atomically (a temporary file beside it, then a rename).
+def _listed_tmp(out: Path, path: Path) -> Path:
+    """The temporary name of ``path``, and both names recorded in ``out``'s manifest
+    before anything is written (an interrupted campaign leaves nothing unlisted)."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    record_entries(out, verb=VERB, files=[path.relative_to(out).as_posix(),
+                                          tmp.relative_to(out).as_posix()])
+    return tmp
+
+
+def _write_text(path: Path, text: str, out: Path) -> None:
+    """Write ``text`` to ``path`` atomically (a temporary file beside it, listed in the
+    folder's manifest, then a rename).
 
     A failed write (a full disk, a quota, a read-only file system) removes the
     temporary file and raises :class:`OutputError` naming ``path``."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp = _listed_tmp(out, path)
     try:
         tmp.write_text(text)
         tmp.replace(path)
@@ -222,8 +229,8 @@ def _write_text(path: Path, text: str) -> None:
         raise write_failure(exc, path) from None
 
 
-def _write_json(path: Path, obj) -> None:
-    _write_text(path, json.dumps(obj, allow_nan=False, separators=(",", ":")) + "\n")
+def _write_json(path: Path, obj, out: Path) -> None:
+    _write_text(path, json.dumps(obj, allow_nan=False, separators=(",", ":")) + "\n", out)
 
 
 def chunk_hash(settings_hash: str, cid: int, records: list) -> str:
@@ -343,24 +350,23 @@ def _open_checkpoint(out: Path, prep: Prepared, plan: list, resume: bool) -> dic
                 f"{out} holds an unfinished campaign ({len(list(cdir.glob('chunk-*.json')))} of "
                 f"{meta['chunks']} chunks); continue it with --resume, or remove {cdir}")
     if not done:
+        # a new campaign: the files of the last one go (those its manifest lists), the
+        # rest stays (with --force; without it check_output_target refused the folder)
+        remove_own_entries(out, verb=VERB)
+        record_entries(out, verb=VERB, dirs=[cdir.name])
         try:
-            if cdir.exists():
-                shutil.rmtree(cdir)
-            for old in [out / "robustness.json", out / "report.md", *out.glob("*_robustness_*.png")]:
-                if old.is_file():
-                    old.unlink()
-            cdir.mkdir(parents=True)
+            cdir.mkdir(exist_ok=True)
         except OSError as exc:
             raise write_failure(exc, cdir) from None
     _write_json(meta_path, {"settings_hash": prep.settings_hash, "chunks": nchunks,
-                            "complete": False, "spec": prep.spec.to_dict()})
+                            "complete": False, "spec": prep.spec.to_dict()}, out)
     return done
 
 
 def _save_chunk(out: Path, prep: Prepared, cid: int, records: list) -> None:
     _write_json(_ckpt_dir(out) / f"chunk-{cid:05d}.json",
                 {"settings_hash": prep.settings_hash, "chunk": cid, "records": records,
-                 "sha256": chunk_hash(prep.settings_hash, cid, records)})
+                 "sha256": chunk_hash(prep.settings_hash, cid, records)}, out)
 
 
 def _clean_temporaries(out: Path) -> None:
@@ -602,7 +608,7 @@ def _executor(workers: int, scheduler: str | None):
 def run_campaign(plant: str, out_dir: str | Path | None = None, *, samples: int | None = None, seed: int | None = None,
                  workers: int = 1, scheduler: str | None = None, resume: bool = False,
                  progress: bool = False, prepared: Prepared | None = None,
-                 report: bool = False) -> CampaignResult:
+                 report: bool = False, force: bool = False) -> CampaignResult:
     """Run (or resume) the campaign of ``plant``'s ``[robustness]`` table into ``out_dir``.
 
     Parameters
@@ -625,6 +631,9 @@ def run_campaign(plant: str, out_dir: str | Path | None = None, *, samples: int 
     report : bool
         Also write ``report.md`` and the figures (:func:`ude_design.report.robustness.write_report`)
         while the folder is still locked; their paths are in ``CampaignResult.report_files``.
+    force : bool
+        Write into a folder holding files of the user's: they stay, and none is
+        replaced (:mod:`ude_design.outdir`).
 
     Returns
     -------
@@ -658,7 +667,11 @@ def run_campaign(plant: str, out_dir: str | Path | None = None, *, samples: int 
     base = prep.base
     out = Path(out_dir) if out_dir else Path("out") / f"{base.design.name}_robustness"
     plan = _plan(prep)
-    check_output_target(out, ours=_ours)
+    name = base.design.name
+    check_output_target(out, verb=VERB, force=force, files=[
+        MANIFEST, "robustness.json", "report.md", "checkpoint/campaign.json",
+        *(f"checkpoint/chunk-{cid:05d}.json" for cid, _, _ in plan),
+        *(f"{name}_robustness_{key}.png" for key in ("montecarlo", "grid", "map", "worst"))])
     if resume and not (_ckpt_dir(out) / "campaign.json").is_file():
         raise SimulationError(
             f"--resume: {out} holds no campaign to resume (no {_ckpt_dir(out) / 'campaign.json'}); "
@@ -666,6 +679,8 @@ def run_campaign(plant: str, out_dir: str | Path | None = None, *, samples: int 
     # the executor first: a scheduler that cannot be reached writes nothing
     ex = _executor(workers, scheduler)
     lock = _FolderLock(out)
+    created = _missing_folders(out)
+    fresh = True
     try:                # the executor is stopped on every way out, a Ctrl-C anywhere included
         try:
             out.mkdir(parents=True, exist_ok=True)
@@ -673,6 +688,7 @@ def run_campaign(plant: str, out_dir: str | Path | None = None, *, samples: int 
             raise write_failure(exc, out) from None
         lock.__enter__()
         done = _open_checkpoint(out, prep, plan, resume)
+        fresh = not done
         pending = [p for p in plan if p[0] not in done]
         bar = Progress(spec.samples, "samples", enabled=progress)
         bar.begin(sum(len(r) for r in done.values()))
@@ -730,6 +746,8 @@ def run_campaign(plant: str, out_dir: str | Path | None = None, *, samples: int 
                 f"interrupted: {len(done)} of {len(plan)} chunks are saved in {_ckpt_dir(out)}; "
                 "continue with --resume", signal_interrupt=True) from None
         except UdeDesignError:
+            if fresh and not done:      # refused before any chunk was saved: nothing stays
+                _discard(out, created)
             raise
         except Exception as exc:
             from concurrent.futures.process import BrokenProcessPool
@@ -773,9 +791,9 @@ def _finish(prep, out, plan, done, pending, bar, t_start, t_exec0, t_lin, lin_ra
     doc = {"summary": summary, "linear_boundary": boundary, "samples": records}
     meta_path = _ckpt_dir(out) / "campaign.json"
     try:
-        _write_json_pretty(out / "robustness.json", doc)
+        _write_json_pretty(out / "robustness.json", doc, out)
         _write_json(meta_path, {"settings_hash": prep.settings_hash, "chunks": len(plan),
-                                "complete": True, "spec": spec.to_dict()})
+                                "complete": True, "spec": spec.to_dict()}, out)
     except OutputError as exc:
         raise OutputError(f"{exc}; all {len(plan)} chunks are saved in {_ckpt_dir(out)}: make "
                           "room and continue with --resume") from None
@@ -787,8 +805,31 @@ def _finish(prep, out, plan, done, pending, bar, t_start, t_exec0, t_lin, lin_ra
     return res
 
 
-def _write_json_pretty(path: Path, obj) -> None:
-    _write_text(path, json.dumps(obj, indent=1, allow_nan=False) + "\n")
+def _missing_folders(out: Path) -> list:
+    """``out`` and its ancestors that do not exist yet (deepest first)."""
+    missing = []
+    p = out
+    while not p.exists() and p != p.parent:
+        missing.append(p)
+        p = p.parent
+    return missing
+
+
+def _discard(out: Path, created: list) -> None:
+    """Remove what a refused new campaign wrote into ``out``, and the folders it created."""
+    try:
+        remove_own_entries(out, verb=VERB, manifest=True)
+    except UdeDesignError:
+        return
+    for p in created:
+        try:
+            p.rmdir()
+        except OSError:
+            break
+
+
+def _write_json_pretty(path: Path, obj, out: Path) -> None:
+    _write_text(path, json.dumps(obj, indent=1, allow_nan=False) + "\n", out)
 
 
 # ------------------------------------------------------------------ summary

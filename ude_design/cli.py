@@ -46,6 +46,10 @@ def _positive_float(text: str, option: str, error=None) -> float:
     return v
 
 
+#: ``target --clock-hz`` bounds: a 1 kHz to 100 GHz CPU clock (beyond them the CPU load
+#: printed is meaningless: 2e180 % at 1e-300 Hz).
+MIN_CLOCK_HZ, MAX_CLOCK_HZ = 1e3, 1e11
+
 #: Largest ``--samples`` (verify, target): bounds the memory and time a run may take.
 MAX_SAMPLES = 10_000_000
 
@@ -450,6 +454,9 @@ def _cmd_target(args) -> int:
 
     boards = resolve_boards(args.board)
     clock = _positive_float(args.clock_hz, "--clock-hz", BuildError) if args.clock_hz else None
+    if clock is not None and not MIN_CLOCK_HZ <= clock <= MAX_CLOCK_HZ:
+        raise BuildError(f"--clock-hz must be a CPU clock from {MIN_CLOCK_HZ:g} to "
+                         f"{MAX_CLOCK_HZ:g} Hz, got {args.clock_hz}")
     if find_toolchain() is None:
         raise BuildError(install_hint())
     from contextlib import ExitStack

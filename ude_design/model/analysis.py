@@ -958,6 +958,14 @@ def _equilibrium_operating_point(plant: Plant, notes: list) -> Plant:
         others = [fns.evaluate(x0 + dx, u0 + 0.5) for dx in (0.37, -1.3)]
         if all(not (np.all(np.isfinite(o[0])) and np.all(np.isfinite(o[3]))) for o in others):
             bad = [xs[i] for i in np.flatnonzero(~np.isfinite(F))] or ["the outputs"]
+            vals = np.concatenate([np.ravel(F), np.ravel(y0)])
+            if np.isnan(vals).any() and not np.isinf(vals).any():
+                # NaN everywhere is a domain error (asin(c) with c = 2), not an overflow
+                raise AnalysisError(
+                    f"the nominal dynamics ({', '.join(f'd{b}/dt' for b in bad)}) are NaN at the "
+                    "operating point and at the other points tried: a term is outside its real "
+                    "domain there (a domain error such as asin(x + 3) or sqrt(x - 5), not an "
+                    "overflow); check the model and its parameter values")
             raise AnalysisError(
                 f"the nominal dynamics ({', '.join(f'd{b}/dt' for b in bad)}) are not finite at the "
                 f"operating point nor elsewhere: a constant overflows (such as 2.0**10000 or "

@@ -385,6 +385,17 @@ class Plant:
                     raise PlantError(
                         f"{what}: not finite with the {label} parameter values ({why}); give "
                         "values for which the model is defined")
+                if value.has(sp.I) or _nonreal_constant(value) is not None:
+                    # name the smallest term of parameters alone that is not real
+                    term = next((e for e in sp.postorder_traversal(expr)
+                                 if not e.is_Atom and e.free_symbols and e.free_symbols <= used
+                                 and (lambda v: v.has(sp.I) or _nonreal_constant(v) is not None)(
+                                     e.xreplace(values))), expr)
+                    raise PlantError(
+                        f"{what}: {sp.sstr(term)} is not real with the {label} parameter values "
+                        f"(it becomes {sp.sstr(sp.N(term.xreplace(values), 6))}: a function or "
+                        "power outside its real domain); give values for which the model is "
+                        "defined")
 
     # --------------------------------------------------------------- accessors
     @property
@@ -468,6 +479,43 @@ def _check_symbols(expr: sp.Expr, allowed: set, what: str, plant: "Plant") -> No
         raise PlantError(f"{what} uses unknown symbol(s) {', '.join(unknown)}; valid here: {valid}")
     if expr.has(sp.I) or expr.has(sp.zoo) or expr.has(sp.nan) or expr.has(sp.oo):
         raise PlantError(f"{what} is not a finite real expression: {expr}")
+    bad = _nonreal_constant(expr)
+    if bad is not None:
+        raise PlantError(f"{what}: {bad} = {sp.N(bad, 6)} is not a real number (a function "
+                         "or power outside its real domain)")
+
+
+def _nonreal_constant(expr: sp.Expr):
+    """The innermost constant subexpression of ``expr`` whose value is not real (such as
+    ``asin(2)``, ``acos(3)``, ``(-8)**(1/3)``), or None. SymPy keeps these unevaluated, and
+    the C computes NaN for them: a domain error, not an overflow."""
+    def bad(e):
+        if e.is_Atom or e.free_symbols:
+            return None
+        try:
+            v = e.evalf(15)
+        except (TypeError, ValueError, ArithmeticError):   # pragma: no cover - defensive
+            return None
+        if v.is_real is not False and not v.has(sp.I):
+            return None
+        for a in e.args:
+            inner = bad(a)
+            if inner is not None:
+                return inner
+        return e
+
+    stack = [expr]
+    while stack:
+        e = stack.pop()
+        if e.is_Atom:
+            continue
+        if not e.free_symbols:
+            found = bad(e)
+            if found is not None:
+                return found
+            continue
+        stack.extend(e.args)
+    return None
 
 
 def _split_affine(dynamics, states, inputs):

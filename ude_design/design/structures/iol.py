@@ -86,13 +86,14 @@ class Iol(Structure):
     measures = "states"
     model = "iol"
     estimates_d = False
-    ude_keys = ("tau", "order", "realisation")
+    # no UDE filter: tau and order are refused (as for iol_tdc), not silently ignored
+    ude_keys = ("realisation",)
     init_text = "no controller state: only meas0 is checked."
 
     tunings = {"none": "no estimator"}
 
     def estimator(self, req):
-        return measured_estimator(req)
+        return Estimator()
 
     def build(self, analysis, *, m_gains, L, tau, order, realisation, sample_time):
         return build_model_inversion(analysis, structure=self.name, m_gains=m_gains, tau=tau,

@@ -48,7 +48,7 @@ from ..scenario import cases_from_table, scenario_from_table
 from .context import DesignContext
 from .draws import sample_values
 from .progress import Progress
-from .spec import campaign_from_table
+from .spec import campaign_from_table, check_delay
 from .stats import clopper_pearson, quantiles, wilson
 from .worker import design_chunk, ignore_sigint, simulate_chunk
 
@@ -121,6 +121,7 @@ def load_context(plant_text: str, source: str, samples, seed, *, knobs=None,
     pf = parse_plant_file(tomllib.loads(plant_text), source)
     spec = campaign_from_table(pf.robustness, pf, samples=samples, seed=seed)
     sc = _scenario_of(pf, spec.case)
+    check_delay(spec, sc.duration)
     key = hashlib.sha256(plant_text.encode()).hexdigest()
     return DesignContext(pf, sc, spec, knobs, analysis=_analysis(pf, key), build=build)
 
@@ -138,6 +139,7 @@ def prepare_campaign(plant: str, *, samples: int | None = None, seed: int | None
     text = path.read_text(encoding="utf-8")
     spec = campaign_from_table(pf.robustness, pf, samples=samples, seed=seed)
     sc = _scenario_of(pf, spec.case)
+    check_delay(spec, sc.duration)
     key = hashlib.sha256(text.encode()).hexdigest()
     base = DesignContext(pf, sc, spec, {}, analysis=_analysis(pf, key))
     settings = {"format": FORMAT, "version": __version__, "plant_text": text,
@@ -317,6 +319,24 @@ class _Dask:
                 self.cluster.close()
 
 
+def check_scheduler(scheduler) -> None:
+    """Refuse a ``--scheduler`` that is neither ``dask`` nor ``tcp://HOST:PORT`` with a
+    port 1..65535 (before Dask parses it: its own error is a traceback)."""
+    if scheduler is None or scheduler == "dask":
+        return
+    text = str(scheduler)
+    if not isinstance(scheduler, str) or not text.startswith("tcp://"):
+        raise SimulationError(f"--scheduler must be dask or tcp://HOST:PORT, got {scheduler!r}")
+    host, sep, port = text[len("tcp://"):].rpartition(":")
+    if not sep or not host or host in ("[]",) or any(c in host for c in "/?#@ ") \
+            or (host.startswith("[") != host.endswith("]")):
+        raise SimulationError(f"--scheduler {text}: no host; give tcp://HOST:PORT, "
+                              "e.g. tcp://127.0.0.1:8786")
+    if not (port.isascii() and port.isdigit()) or not 1 <= int(port) <= 65535:
+        raise SimulationError(f"--scheduler {text}: the port {port!r} is not a number from 1 "
+                              "to 65535; give tcp://HOST:PORT, e.g. tcp://127.0.0.1:8786")
+
+
 def _executor(workers: int, scheduler: str | None):
     if scheduler is not None:
         if scheduler != "dask" and not scheduler.startswith("tcp://"):
@@ -364,8 +384,7 @@ def run_campaign(plant: str, out_dir=None, *, samples: int | None = None, seed: 
     """
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise SimulationError(f"--workers must be a positive integer, got {workers!r}")
-    if scheduler is not None and scheduler != "dask" and not str(scheduler).startswith("tcp://"):
-        raise SimulationError(f"--scheduler must be dask or tcp://HOST:PORT, got {scheduler!r}")
+    check_scheduler(scheduler)
     t_start = time.perf_counter()
     prep = prepared or prepare_campaign(plant, samples=samples, seed=seed)
     spec = prep.spec

@@ -52,6 +52,10 @@ EFFECTS = ("delay", "noise", "resolution")
 KNOBS = ("tau", "observer_bandwidth", "sample_time")
 _TOP = {"seed", "samples", "case", "parameters", "grid", "effects"}
 MAX_POINTS = 100_000
+#: Largest Monte Carlo ``samples``: bounds the memory and time a campaign may take.
+MAX_SAMPLES = 1_000_000
+#: Largest ``seed``: the draws hash it as an unsigned 64-bit key.
+MAX_SEED = 2 ** 64 - 1
 
 
 @dataclass(frozen=True)
@@ -150,9 +154,11 @@ def _num(v, where: str) -> float:
     return float(v)
 
 
-def _int(v, where: str, lo: int) -> int:
+def _int(v, where: str, lo: int, hi: int) -> int:
     if isinstance(v, bool) or not isinstance(v, int) or v < lo:
         raise SimulationError(f"{where} must be an integer >= {lo}, got {v!r}")
+    if v > hi:
+        raise SimulationError(f"{where} must be at most {hi}, got {v}")
     return v
 
 
@@ -171,6 +177,8 @@ def _range(name: str, spec: Mapping, where: str) -> tuple:
     lo, hi = _num(spec["min"], f"{where}.min"), _num(spec["max"], f"{where}.max")
     if lo > hi:
         raise SimulationError(f"{where}: min {lo:g} > max {hi:g}")
+    if lo == hi:
+        raise SimulationError(f"{where}: min = max = {lo:g} does not vary; give min < max")
     _check_sign(name, lo, where)
     return lo, hi
 
@@ -208,6 +216,9 @@ def _uniform(name: str, spec, where: str) -> Uniform:
         step = _num(spec["step"], f"{where}.step")
         if step <= 0:
             raise SimulationError(f"{where}.step must be > 0, got {step:g}")
+        if step > hi - lo:
+            raise SimulationError(f"{where}.step = {step:g} is more than max - min = {hi - lo:g}: "
+                                  f"the lattice would hold min alone (nothing varies)")
     return Uniform(name, lo, hi, step)
 
 
@@ -216,8 +227,8 @@ def _distribution(name: str, spec, where: str):
         return _uniform(name, spec, where)
     if isinstance(spec, Mapping) and set(spec) == {"mean", "std"}:
         mean, std = _num(spec["mean"], f"{where}.mean"), _num(spec["std"], f"{where}.std")
-        if std < 0:
-            raise SimulationError(f"{where}.std must be >= 0, got {std:g}")
+        if std <= 0:
+            raise SimulationError(f"{where}.std must be > 0 (std = 0 does not vary), got {std:g}")
         _check_sign(name, mean - 4 * std, f"{where} (mean - 4 std, the truncation)")
         return Normal(name, mean, std)
     if isinstance(spec, Mapping) and "points" in spec:
@@ -233,6 +244,37 @@ def _observer_structures() -> list:
 
 def _has_observer(name) -> bool:
     return name in _observer_structures()
+
+
+def _ude_structures() -> list:
+    from ...design import structures
+    return [n for n in structures.names() if structures.get(n).ude_filter]
+
+
+def _has_ude_filter(name) -> bool:
+    return name in _ude_structures()
+
+
+def largest(spec: CampaignSpec, name: str) -> float | None:
+    """The largest value ``name`` takes in the campaign (None: it is not given)."""
+    for d in spec.distributions:
+        if d.name == name:
+            return d.high if isinstance(d, Uniform) else d.mean + 4 * d.std
+    for a in spec.axes:
+        if a.name == name:
+            return max(a.values)
+    return spec.fixed.get(name)
+
+
+def check_delay(spec: CampaignSpec, duration: float) -> None:
+    """Refuse a ``delay`` longer than the case's run (the input would never arrive)."""
+    d = largest(spec, "delay")
+    if d is not None and d > duration:
+        where = "[robustness.grid]" if any(a.name == "delay" for a in spec.axes) \
+            else "[robustness.effects]"
+        raise SimulationError(f"{where}.delay reaches {d:g} s, longer than case {spec.case!r} runs "
+                              f"({duration:g} s): the delayed input would never reach the plant; "
+                              "give a delay of at most the duration")
 
 
 def campaign_from_table(table: Mapping | None, plant_file, *, samples: int | None = None,
@@ -264,10 +306,10 @@ def campaign_from_table(table: Mapping | None, plant_file, *, samples: int | Non
     pnames = [s.name for s in plant.parameters]
     # the table's values are checked even when an option overrides them: a mistake in
     # the file stays a mistake
-    s = _int(t.get("seed", 1), "[robustness].seed", 0)
-    s = s if seed is None else _int(seed, "--seed", 0)
-    n = _int(t.get("samples", 200), "[robustness].samples", 1)
-    n = n if samples is None else _int(samples, "--samples", 1)
+    s = _int(t.get("seed", 1), "[robustness].seed", 0, MAX_SEED)
+    s = s if seed is None else _int(seed, "--seed", 0, MAX_SEED)
+    n = _int(t.get("samples", 200), "[robustness].samples", 1, MAX_SAMPLES)
+    n = n if samples is None else _int(samples, "--samples", 1, MAX_SAMPLES)
     case = t.get("case", "main")
     if not isinstance(case, str):
         raise SimulationError(f"[robustness].case must be a case name, got {case!r}")
@@ -346,6 +388,10 @@ def campaign_from_table(table: Mapping | None, plant_file, *, samples: int | Non
         raise SimulationError(f"[robustness.grid].observer_bandwidth needs a structure with an "
                               f"observer ({', '.join(_observer_structures())}); case {case!r} uses "
                               f"{structure}")
+    if "tau" in varied and not _has_ude_filter(structure):
+        raise SimulationError(f"[robustness.grid].tau needs a structure with a UDE filter "
+                              f"({', '.join(_ude_structures())}); case {case!r} uses {structure}, "
+                              "which has no tau")
     if axes:
         count = int(np.prod([len(a.values) for a in axes]))
         if count > MAX_POINTS:

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import BuildError, require
+from ..errors import BuildError, SimulationError, require
 
 __all__ = ["STRICT_FLAGS", "FP_FLAGS", "compile_shared", "load_controller", "Controller"]
 
@@ -116,10 +116,27 @@ class Controller:
         self._d = np.zeros(self.ny, self.dtype)
 
     def _arr(self, values, n: int, what: str) -> np.ndarray:
-        a = np.ascontiguousarray(values, dtype=self.dtype).reshape(-1)
-        if a.size != n:
-            raise ValueError(f"{what} needs {n} entries, got {a.size}")
-        return a
+        """``values`` as the C's real array of ``n`` entries, checked strictly: real
+        numbers only (NaN and inf pass, as the C handles them; None, strings, booleans
+        and complex numbers do not), one entry per slot (a number alone when ``n`` is 1)."""
+        if isinstance(values, np.ndarray) and values.dtype == self.dtype and values.shape == (n,):
+            return np.ascontiguousarray(values)
+        if values is None or isinstance(values, (str, bytes, dict)):
+            raise SimulationError(f"{self.name}: {what} must be {n} real number(s), got {values!r}")
+        try:
+            raw = np.asarray(values)
+        except (TypeError, ValueError) as exc:
+            raise SimulationError(f"{self.name}: {what} must be {n} real number(s), got "
+                                  f"{values!r} ({exc})") from None
+        if raw.dtype.kind not in "fiu":
+            bad = next((v for v in raw.ravel() if v is None or isinstance(v, (bool, np.bool_, str,
+                        complex))), raw.dtype)
+            raise SimulationError(f"{self.name}: {what} must be {n} real number(s), got "
+                                  f"{values!r} ({bad!r} is not a real number)")
+        if raw.shape not in ((n,),) and not (n == 1 and raw.shape == ()):
+            raise SimulationError(f"{self.name}: {what} needs shape ({n},), got shape "
+                                  f"{raw.shape} ({raw.size} entries)")
+        return np.ascontiguousarray(raw, dtype=self.dtype).reshape(-1)
 
     def _p(self, a: np.ndarray):
         return a.ctypes.data_as(self._ptr)

@@ -7,8 +7,10 @@ package versions recorded in the manifest); :func:`write_library` writes them.
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
@@ -45,14 +47,60 @@ def shaping_versions() -> dict:
     return out
 
 
+class ReadOnly(Mapping):
+    """A read-only copy of a mapping (``CLibrary.files`` and ``.manifest``): the files of
+    a library cannot be changed in place and then be written with the old content hash.
+    Picklable and copyable, unlike ``types.MappingProxyType``."""
+
+    __slots__ = ("_data",)
+
+    def __init__(self, data=()):
+        self._data = dict(data)
+
+    def __getitem__(self, key):
+        return self._data[key]
+
+    def __iter__(self):
+        return iter(self._data)
+
+    def __len__(self):
+        return len(self._data)
+
+    def __repr__(self):
+        return f"ReadOnly({self._data!r})"
+
+    def __reduce__(self):
+        return (ReadOnly, (self._data,))
+
+    def __setitem__(self, key, value):
+        raise CodegenError(f"a generated library is read-only (setting {key!r}): generate it "
+                           "again from a changed design instead")
+
+    def __delitem__(self, key):
+        raise CodegenError(f"a generated library is read-only (deleting {key!r})")
+
+
 @dataclass(frozen=True)
 class CLibrary:
-    """Generated files (name -> text) and the manifest facts."""
+    """Generated files (name -> text) and the manifest facts, both read-only.
+
+    ``files`` and ``manifest`` are kept as read-only copies of what is given (a change
+    made to the caller's dicts afterwards does not reach the library);
+    :func:`write_library` also checks that the header and source still hash to the
+    manifest's ``content_hash``.
+    """
 
     name: str
     precision: str
-    files: dict
-    manifest: dict
+    files: Mapping
+    manifest: Mapping
+
+    def __post_init__(self):
+        for key in ("files", "manifest"):
+            v = getattr(self, key)
+            if not isinstance(v, Mapping):
+                raise CodegenError(f"CLibrary: {key} must be a mapping, got {type(v).__name__}")
+            object.__setattr__(self, key, ReadOnly(copy.deepcopy(dict(v))))
 
     @property
     def header(self) -> str:
@@ -204,6 +252,7 @@ def write_library(lib: CLibrary, directory: str | Path, *, force: bool = False) 
     """
     require(lib, CLibrary, "lib", CodegenError, "CLibrary (from generate_library)")
     require(directory, (str, Path), "directory", CodegenError, "path")
+    _check_content_hash(lib)
     d = Path(directory)
     if d.exists() and not d.is_dir():
         raise CodegenError(f"{d} exists and is not a directory")
@@ -228,6 +277,25 @@ def write_library(lib: CLibrary, directory: str | Path, *, force: bool = False) 
         tmp.replace(path)
         written.append(path)
     return written
+
+
+def _check_content_hash(lib: CLibrary) -> None:
+    """Refuse a library whose header or source no longer hash to its manifest's
+    ``content_hash`` (files changed after :func:`generate_library`)."""
+    hdr, src = lib.files.get(f"{lib.name}.h"), lib.files.get(f"{lib.name}.c")
+    try:
+        recorded = json.loads(lib.files["manifest.json"])["content_hash"]
+    except (KeyError, TypeError, ValueError):
+        recorded = None
+    ok = isinstance(hdr, str) and isinstance(src, str) and isinstance(recorded, str) \
+        and recorded == lib.manifest.get("content_hash")
+    if ok:
+        body = (hdr.replace(recorded, "@HASH@") + "\0" + src.replace(recorded, "@HASH@")).encode()
+        ok = f"sha256:{hashlib.sha256(body).hexdigest()}" == recorded
+    if not ok:
+        raise CodegenError(f"the {lib.name} library's header and source do not match the content "
+                           "hash its manifest records (changed after generate_library?); "
+                           "generate it again instead of editing its files")
 
 
 # ------------------------------------------------------------------ header

@@ -48,6 +48,7 @@ the top ``lam`` coefficients and ``tau = beta_lam / t_0``.
 
 from __future__ import annotations
 
+import copy
 import warnings
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
@@ -184,6 +185,28 @@ class DesignSpec:
     #: messages about them name the option the user wrote (``"--outer-poles"``)
     overridden: tuple = field(default=(), compare=False)
 
+    def __post_init__(self):
+        # types strictly (allow_unstable="no" is not true), and the caller's tables
+        # copied: mutating them afterwards must not change this spec's later designs
+        au = self.allow_unstable
+        if not isinstance(au, (bool, np.bool_)):
+            raise DesignError(f"[design].allow_unstable must be true or false, got {au!r}")
+        object.__setattr__(self, "allow_unstable", bool(au))
+        for key in ("structure", "discretization"):
+            v = getattr(self, key)
+            if not isinstance(v, str):
+                raise DesignError(f"[design].{key} must be a string, got {v!r}")
+        for key in ("outer", "observer", "ude", "saturation", "checks", "reference"):
+            v = getattr(self, key)
+            if v is not None:
+                try:
+                    object.__setattr__(self, key, copy.deepcopy(v))
+                except Exception as exc:    # noqa: BLE001 - an uncopyable object is not a table
+                    raise DesignError(f"[design].{key} must be a table of numbers and strings, "
+                                      f"got {v!r} ({exc})") from None
+        if not isinstance(self.overridden, tuple):
+            raise DesignError(f"DesignSpec: overridden must be a tuple, got {self.overridden!r}")
+
     @staticmethod
     def from_table(table: Mapping | None, where: str = "[design]") -> "DesignSpec":
         if table is not None and not isinstance(table, Mapping):
@@ -225,7 +248,7 @@ class DesignSpec:
         def label(key):
             return f"{origin} {key}" if origin else "--" + key.replace("_", "-")
         if allow_unstable is not None:
-            spec = replace(spec, allow_unstable=bool(allow_unstable))
+            spec = replace(spec, allow_unstable=allow_unstable)     # checked strictly
         if structure is not None:
             new = structures.get(structure, "--structure")
             old = structures.get(spec.structure) if spec.structure in structures.names() else None

@@ -850,6 +850,7 @@ def analyze(plant: Plant, *, known_linear="jacobian", b0="nominal") -> Analysis:
         from dataclasses import replace as _replace
         zd = _replace(zd, coordinates=coords, dynamics=dyn)
 
+    warn_list.extend(_integrated_output_warnings(plant))
     for text in warn_list:
         warnings.warn(text, UdeDesignWarning, stacklevel=2)
 
@@ -932,6 +933,38 @@ def _zero_dynamics_expressions(plant, T, lams, xi_nom, a_nom, b_nom, x0):
             return coords, tuple(out)
     cons = ", ".join(f"{expr_text(xi[i])} = {expr_text(target[i])}" for i in range(total))
     return coords, tuple(f"eta{j + 1}' = {expr_text(e)}  with  {cons}" for j, e in enumerate(eta_dot))
+
+
+def _integrated_output_warnings(plant: Plant) -> list:
+    """A warning per state that only integrates the outputs (an output named like the
+    wrong state: ``outputs = ["w"]`` for ``th' = w`` where ``th`` was meant).
+
+    The rule: an output is a bare state, and another state ``x_j``, not an output, has
+    dynamics that are a function of the bare-state outputs alone (no other state, no
+    input, ``x_j`` itself not among them), not zero. Then ``x_j`` is the integral of the
+    outputs: no controller of these outputs acts on it, and it drifts (a zero-dynamics
+    eigenvalue at 0). Speed control of a plant that also models its angle is such a
+    case on purpose; the warning then says what to drop.
+    """
+    bare = {c: name for c, name in zip(plant.outputs, plant.output_names) if c in set(plant.states)}
+    if not bare or plant.n == plant.m:
+        return []
+    outs = set(plant.outputs)
+    inputs = set(plant.inputs)
+    f, g, _ = plant.model("symbolic")
+    out = []
+    for x, fx, row in zip(plant.states, f, g):
+        if x in outs or fx == 0 or any(e != 0 for e in row):
+            continue
+        used = (fx.free_symbols & set(plant.states)) | (fx.free_symbols & inputs)
+        if used and used <= set(bare) and x not in used:
+            names = ", ".join(repr(bare[c]) for c in sorted(used, key=str))
+            out.append(
+                f"state {x.name!r} only integrates the output {names} ({x.name}' = "
+                f"{expr_text(fx)}): no controller of this output regulates {x.name}, which "
+                f"drifts; if {x.name!r} was meant, write outputs = [\"{x.name}\"] (or drop the "
+                f"state {x.name!r} for control of {names} alone)")
+    return out
 
 
 def _fmt_point(names, values) -> str:

@@ -449,3 +449,389 @@ def test_a_case_name_that_is_a_path(tmp_path, monkeypatch, capsys):
     path.write_text(INTEGRATOR + '[[simulation.cases]]\nname = "../../evil"\n', encoding="utf-8")
     assert_rule(capsys, ["report", str(path), "-o", str(tmp_path / "out")],
                 "name '../../evil' must be letters, digits", tmp_path, tree(tmp_path))
+
+
+# ------------------------------------------- issue 18: the remaining bad inputs
+import numpy as np  # noqa: E402
+
+PEND_RATE = """
+name = "pend"
+[plant]
+states = ["th", "w"]
+inputs = ["u"]
+outputs = ["w"]
+[plant.dynamics]
+th = "w"
+w = "-sin(th) - 0.1*w + u"
+"""
+
+REMAINING_FILES = [
+    # (id, plant file text, verb, extra arguments, fragment of the message)
+    ("seed_2_64", wing_rock(("seed = 1\nsamples = 500", "seed = 18446744073709551616\nsamples = 500")),
+     "robustness", [], "[robustness].seed must be at most 18446744073709551615"),
+    ("samples_2_64", wing_rock(("seed = 1\nsamples = 500", "seed = 1\nsamples = 18446744073709551616")),
+     "robustness", [], "[robustness].samples must be at most 1000000"),
+    ("samples_2_64_under_an_override",
+     wing_rock(("seed = 1\nsamples = 500", "seed = 1\nsamples = 18446744073709551616")),
+     "robustness", ["--samples", "4"], "[robustness].samples must be at most"),
+    ("delay_1e300", wing_rock(("delay = { min = 0.0, max = 0.003, step = 0.001 }", "delay = 1e300")),
+     "robustness", [], "[robustness.effects].delay reaches 1e+300 s, longer than case 'main' runs (10 s)"),
+    ("delay_range_past_the_run", wing_rock(("delay = { min = 0.0, max = 0.003, step = 0.001 }",
+                                            "delay = { min = 0.0, max = 50.0 }")),
+     "robustness", [], "delay reaches 50 s"),
+    ("range_min_is_max", wing_rock(("c3 = { min = 0.5, max = 1.5 }", "c3 = { min = 0.5, max = 0.5 }")),
+     "robustness", [], "[robustness.parameters].c3: min = max = 0.5 does not vary"),
+    ("effect_min_is_max", wing_rock(("delay = { min = 0.0, max = 0.003, step = 0.001 }",
+                                     "delay = { min = 0.002, max = 0.002 }")),
+     "robustness", [], "[robustness.effects].delay: min = max = 0.002 does not vary"),
+    ("std_zero", wing_rock(("c3 = { min = 0.5, max = 1.5 }", "c3 = { mean = 1.0, std = 0.0 }")),
+     "robustness", [], "[robustness.parameters].c3.std must be > 0"),
+    ("step_beyond_the_range", wing_rock(("delay = { min = 0.0, max = 0.003, step = 0.001 }",
+                                         "delay = { min = 0.0, max = 0.003, step = 0.01 }")),
+     "robustness", [], "the lattice would hold min alone"),
+    # nothing varies at all: every range degenerate
+    ("nothing_varies", wing_rock(("c2 = { min = -30.0, max = -17.0 }\nc3 = { min = 0.5, max = 1.5 }\n"
+                                  "b_ratio = { min = 0.5, max = 1.5 }",
+                                  "b_ratio = { mean = 1.0, std = 0.0 }"),
+                                 ("delay = { min = 0.0, max = 0.003, step = 0.001 }", "delay = 0.001")),
+     "robustness", [], "std must be > 0"),
+    ("tau_grid_on_iol", wing_rock(('case = "main"\n\n[robustness.parameters]\nc2 = { min = -30.0, max = -17.0 }\n'
+                                   'c3 = { min = 0.5, max = 1.5 }\nb_ratio = { min = 0.5, max = 1.5 }\n\n'
+                                   '[robustness.effects]\ndelay = { min = 0.0, max = 0.003, step = 0.001 }',
+                                   'case = "iol_uncertain"\n[robustness.grid]\n'
+                                   'tau = { min = 0.01, max = 0.1, points = 3 }')),
+     "robustness", [], "[robustness.grid].tau needs a structure with a UDE filter"),
+    # a constant outside a function's real domain is a domain error, not an overflow
+    ("asin_2", wing_rock(('p   = "c1', 'p   = "asin(2) + c1')), "design", [],
+     "asin(2) = 1.5708 - 1.31696*I is not a real number"),
+    ("cube_root_of_minus_8", wing_rock(('p   = "c1', 'p   = "(-8)**(1/3) + c1')), "design", [],
+     "is not a real number (a function or power outside its real domain)"),
+    ("asin_of_a_parameter", wing_rock(('p   = "c1', 'p   = "asin(c6 + 1.5) + c1')), "design", [],
+     "asin(c6 + 1.5) is not real with the nominal parameter values"),
+    ("sqrt_of_a_parameter", wing_rock(('p   = "c1', 'p   = "sqrt(-c6) + c1')), "generate", [],
+     "sqrt(-c6) is not real with the nominal parameter values"),
+    ("asin_nan_everywhere", wing_rock(('p   = "c1', 'p   = "asin(c6*phi + 3) + c1')), "design", [],
+     "are NaN at the operating point and at the other points tried"),
+]
+
+
+@pytest.mark.parametrize("key,text,verb,extra,fragment", REMAINING_FILES,
+                         ids=[c[0] for c in REMAINING_FILES])
+def test_remaining_plant_files(tmp_path, monkeypatch, capsys, key, text, verb, extra, fragment):
+    monkeypatch.chdir(tmp_path)
+    path = tmp_path / "plant.toml"
+    path.write_text(text, encoding="utf-8")
+    argv = [verb, str(path), *extra]
+    if verb in ("generate", "robustness"):
+        argv += ["-o", str(tmp_path / "out" / "dir")]
+    assert_rule(capsys, argv, fragment, tmp_path, tree(tmp_path))
+
+
+REMAINING_COMMAND_LINES = [
+    ("seed_2_64", ["robustness", "wing-rock", "--seed", "18446744073709551616", "-o", "rb"],
+     "--seed must be at most 18446744073709551615"),
+    ("scheduler_port_word", ["robustness", "wing-rock", "--scheduler", "tcp://127.0.0.1:BADPORT",
+                             "-o", "rb"], "the port 'BADPORT' is not a number from 1 to 65535"),
+    ("scheduler_port_99999", ["robustness", "wing-rock", "--scheduler", "tcp://127.0.0.1:99999",
+                              "-o", "rb"], "the port '99999'"),
+    ("scheduler_port_empty", ["robustness", "wing-rock", "--scheduler", "tcp://127.0.0.1:", "-o", "rb"],
+     "the port ''"),
+    ("scheduler_no_host", ["robustness", "wing-rock", "--scheduler", "tcp://:8786", "-o", "rb"],
+     "no host"),
+    ("clock_1e-300", ["target", "wing-rock", "--clock-hz", "1e-300", "-o", "t"],
+     "--clock-hz must be a CPU clock from 1000 to 1e+11 Hz, got 1e-300"),
+    ("clock_1e300", ["target", "wing-rock", "--clock-hz", "1e300", "-o", "t"], "--clock-hz must be"),
+    ("iol_tau", ["design", "wing-rock", "--structure", "iol", "--tau", "0.02"],
+     "tau does not apply to iol (it has no UDE filter)"),
+    ("iol_tdc_tau", ["design", "wing-rock", "--structure", "iol_tdc", "--tau", "0.02"],
+     "tau does not apply to iol_tdc"),
+]
+
+
+@pytest.mark.parametrize("key,argv,fragment", REMAINING_COMMAND_LINES,
+                         ids=[c[0] for c in REMAINING_COMMAND_LINES])
+def test_remaining_command_lines(tmp_path, monkeypatch, capsys, key, argv, fragment):
+    monkeypatch.chdir(tmp_path)
+    assert_rule(capsys, argv, fragment, tmp_path, tree(tmp_path))
+
+
+def test_iol_without_tau_still_designs(tmp_path, monkeypatch, capsys):
+    """The case of wing_rock.toml with structure = "iol" keeps working: the file's
+    [design].ude.tau is dropped with the structure, not refused."""
+    monkeypatch.chdir(tmp_path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert main(["design", "wing-rock", "--structure", "iol"]) == 0
+    out = capsys.readouterr().out
+    assert "design of wing_rock: iol" in out and "UDE tau" not in out
+
+
+def test_an_output_that_a_state_only_integrates_is_warned(tmp_path, monkeypatch, capsys):
+    """outputs = ["w"] for th' = w (th meant): one warning line naming th, and the fix,
+    among the analysis's warnings (printed with its text, as its other warnings are)."""
+    monkeypatch.chdir(tmp_path)
+    path = tmp_path / "pend.toml"
+    path.write_text(PEND_RATE, encoding="utf-8")
+    assert main(["analyze", str(path)]) == 0
+    err = capsys.readouterr().out.splitlines()
+    hits = [line for line in err if "only integrates" in line]
+    assert hits == ["warning: state 'th' only integrates the output 'w' (th' = w): no controller of "
+                    "this output regulates th, which drifts; if 'th' was meant, write outputs = "
+                    "[\"th\"] (or drop the state 'th' for control of 'w' alone)"], err
+    # the intended output: no such warning
+    path.write_text(PEND_RATE.replace('outputs = ["w"]', 'outputs = ["th"]'), encoding="utf-8")
+    assert main(["analyze", str(path)]) == 0
+    assert "only integrates" not in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("example", sorted(p.name for p in EXAMPLES.glob("*.toml")))
+def test_no_example_is_warned_for_an_integrated_output(example):
+    from ude_design.model.analysis import _integrated_output_warnings
+    from ude_design.model.plantfile import load_plant_file
+    assert _integrated_output_warnings(load_plant_file(str(EXAMPLES / example)).plant) == []
+
+
+# ------------------------------------------ issue 18: the Python API under faults
+@pytest.fixture(scope="module")
+def wr_design():
+    from ude_design.pipeline import load_design
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        _, d, _ = load_design("wing-rock")
+    return d
+
+
+@pytest.fixture(scope="module")
+def wr_controller(wr_design, tmp_path_factory):
+    from ude_design.codegen.clib import load_controller
+    from ude_design.codegen.export import generate_library, write_library
+    folder = tmp_path_factory.mktemp("wr_lib") / "lib"
+    write_library(generate_library(wr_design), folder)
+    return load_controller(folder)
+
+
+def _controller_cases():
+    nan = float("nan")
+    ref = [0.0, 0.0, 0.0]
+    return [
+        ("step_meas_none", lambda c: c.step(None, ref)),
+        ("step_meas_list_of_none", lambda c: c.step([None], ref)),
+        ("step_ref_none", lambda c: c.step([0.1], None)),
+        ("step_ref_with_none", lambda c: c.step([0.1], [0.0, None, 0.0])),
+        ("step_meas_string", lambda c: c.step("0.1", ref)),
+        ("step_meas_bytes", lambda c: c.step(b"0.1", ref)),
+        ("step_meas_bool", lambda c: c.step([True], ref)),
+        ("step_meas_complex", lambda c: c.step([1 + 2j], ref)),
+        ("step_meas_dict", lambda c: c.step({"phi": 0.1}, ref)),
+        ("step_meas_too_many", lambda c: c.step([0.1, 0.2], ref)),
+        ("step_meas_empty", lambda c: c.step([], ref)),
+        ("step_ref_too_few", lambda c: c.step([0.1], [0.0])),
+        ("step_ref_2d", lambda c: c.step([0.1], np.zeros((3, 1)))),
+        ("step_ragged", lambda c: c.step([0.1], [[0.0], [0.0, 1.0], 0.0])),
+        ("step_object", lambda c: c.step(object(), ref)),
+        ("init_none", lambda c: c.init(None)),
+        ("output_nan_ref_none", lambda c: c.output([nan], None)),
+        ("update_u_none", lambda c: c.update([0.1], ref, None)),
+        ("set_x_none", lambda c: c.set_x(None)),
+        ("set_x_wrong_size", lambda c: c.set_x(np.zeros(c.nstate + 1))),
+        ("set_x_strings", lambda c: c.set_x(["a"] * c.nstate)),
+        ("set_x_with_none", lambda c: c.set_x([None] * c.nstate)),
+    ]
+
+
+CONTROLLER_CASES = _controller_cases()
+
+
+@pytest.mark.parametrize("key,call", CONTROLLER_CASES, ids=[c[0] for c in CONTROLLER_CASES])
+def test_controller_inputs(wr_controller, key, call):
+    from ude_design.errors import SimulationError
+    before = wr_controller.x.copy()
+    with pytest.raises(SimulationError) as info:
+        call(wr_controller)
+    assert wr_controller.name in str(info.value)
+    np.testing.assert_array_equal(wr_controller.x, before)     # nothing ran
+
+
+def test_controller_still_takes_numbers_nan_and_arrays(wr_controller):
+    """What is refused above is only what is not a real number: NaN, inf, lists,
+    tuples, integers and numpy arrays of either precision still reach the C."""
+    assert wr_controller.init([0.1]) == 0
+    assert wr_controller.step(np.array([0.1], np.float32), (0, 0, 0))[0] == 0
+    assert wr_controller.step(0.1, np.zeros(3))[0] == 0          # one measurement: a number
+    assert wr_controller.init([float("nan")]) != 0               # the C's ERR_MEAS, not an exception
+
+
+API_HOSTILE = [
+    ("spec_allow_unstable_no", lambda d: _spec(allow_unstable="no")),
+    ("spec_allow_unstable_yes", lambda d: _spec(allow_unstable="yes")),
+    ("spec_allow_unstable_one", lambda d: _spec(allow_unstable=1)),
+    ("spec_allow_unstable_none", lambda d: _spec(allow_unstable=None)),
+    ("spec_structure_list", lambda d: _spec(structure=["iol"])),
+    ("spec_structure_none", lambda d: _spec(structure=None)),
+    ("spec_discretization_number", lambda d: _spec(discretization=1)),
+    ("spec_overrides_allow_unstable_no", lambda d: _spec().with_overrides(allow_unstable="no")),
+    ("design_iol_tau", lambda d: _design(d, _spec(structure="iol", ude={"tau": 0.02}))),
+    ("library_files_set", lambda d: _library(d).files.__setitem__("wing_rock.c", "")),
+    ("library_files_delete", lambda d: _library(d).files.__delitem__("wing_rock.c")),
+    ("library_files_not_a_mapping", lambda d: _clibrary(files=["wing_rock.c"])),
+    ("write_edited_source", lambda d: _write_edited(d, "wing_rock.c")),
+    ("write_edited_header", lambda d: _write_edited(d, "wing_rock.h")),
+    ("write_edited_manifest_hash", lambda d: _write_edited(d, "manifest.json")),
+]
+
+
+def _spec(**kw):
+    from ude_design.design.spec import DesignSpec
+    return DesignSpec(**kw)
+
+
+def _design(d, spec):
+    from ude_design.design.spec import design
+    return design(d.analysis, spec)
+
+
+_LIB = {}
+
+
+def _library(d):
+    from ude_design.codegen.export import generate_library
+    if not _LIB:
+        _LIB["lib"] = generate_library(d)
+    return _LIB["lib"]
+
+
+def _clibrary(**kw):
+    from ude_design.codegen.export import CLibrary
+    lib = _LIB["lib"] if _LIB else None
+    base = dict(name="wing_rock", precision="double", files=dict(lib.files) if lib else {},
+                manifest=dict(lib.manifest) if lib else {})
+    return CLibrary(**{**base, **kw})
+
+
+def _write_edited(d, name):
+    from ude_design.codegen.export import CLibrary, write_library
+    lib = _library(d)
+    files = dict(lib.files)
+    if name == "manifest.json":
+        files[name] = files[name].replace(lib.manifest["content_hash"], "sha256:" + "0" * 64)
+    else:
+        files[name] = files[name] + "static int planted;\n"
+    write_library(CLibrary(lib.name, lib.precision, files, lib.manifest), "edited")
+
+
+@pytest.mark.parametrize("key,call", API_HOSTILE, ids=[c[0] for c in API_HOSTILE])
+def test_api_hostile(wr_design, tmp_path, monkeypatch, key, call):
+    monkeypatch.chdir(tmp_path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        with pytest.raises(UdeDesignError) as info:
+            call(wr_design)
+    assert str(info.value)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_allow_unstable_no_designs_stable_poles(wr_design):
+    """The string "no" was read as true and placed outer poles at +1; now refused, and
+    False gives what was asked (the poles by hand: -2 and -3)."""
+    from ude_design.errors import DesignError
+    with pytest.raises(DesignError, match="allow_unstable must be true or false, got 'no'"):
+        _spec(allow_unstable="no")
+    d = _design(wr_design, _spec(outer={"poles": [-2.0, -3.0]}, allow_unstable=False))
+    assert sorted(p.real for p in d.outer_requested[0]) == [-3.0, -2.0]
+
+
+def test_design_spec_keeps_a_copy_of_the_callers_tables(wr_design):
+    outer = {"poles": [-2.0, -3.0]}
+    ude = {"tau": 0.01}
+    spec = _spec(outer=outer, ude=ude)
+    outer["poles"][0] = 5.0          # afterwards: must not reach the spec
+    outer["poles"].append(-4.0)
+    ude["tau"] = 1e9
+    assert spec.outer == {"poles": [-2.0, -3.0]} and spec.ude == {"tau": 0.01}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        d = _design(wr_design, spec)
+    assert sorted(p.real for p in d.outer_requested[0]) == [-3.0, -2.0]
+    assert d.tau == (0.01,)
+
+
+def test_a_library_keeps_a_copy_of_its_files(wr_design, tmp_path):
+    """The dict given to CLibrary, changed afterwards, changes neither the library nor
+    what write_library writes (byte for byte the generated text)."""
+    from ude_design.codegen.export import CLibrary, write_library
+    lib = _library(wr_design)
+    files, manifest = dict(lib.files), dict(lib.manifest)
+    copy_ = CLibrary(lib.name, lib.precision, files, manifest)
+    original = lib.files["wing_rock.c"]
+    files["wing_rock.c"] = "int evil;\n"
+    manifest["content_hash"] = "sha256:" + "0" * 64
+    write_library(copy_, tmp_path / "lib")
+    assert (tmp_path / "lib" / "wing_rock.c").read_text() == original
+    assert copy_.manifest["content_hash"] == lib.manifest["content_hash"] != manifest["content_hash"]
+
+
+# ------------------------------------------------------- issue 18: scale (Lie tape)
+def _nonlinear_chain(n: int) -> str:
+    xs = [f"x{i}" for i in range(1, n + 1)]
+    dyn = "\n".join(f'{a} = "{b} + 0.1*sin({a})"' for a, b in zip(xs, xs[1:] + ["u"]))
+    return (f'name = "nlchain{n}"\n[plant]\nstates = {xs!r}\ninputs = ["u"]\noutputs = ["x1"]\n'
+            f"[plant.dynamics]\n{dyn}\n").replace("'", '"')
+
+
+def _run_cli(argv, cwd, timeout=180):
+    exe = shutil.which("ude-design")
+    cmd = [exe] if exe else [sys.executable, "-m", "ude_design.cli"]
+    return subprocess.run([*cmd, *argv], capture_output=True, text=True, cwd=cwd, timeout=timeout,
+                          stdin=subprocess.DEVNULL)
+
+
+@pytest.mark.parametrize("verb", ["analyze", "design"])
+def test_a_nonlinear_chain_of_relative_degree_50_is_refused_early(tmp_path, verb):
+    """x_i' = x_(i+1) + 0.1 sin x_i, y = x_1, n = 50: the Lie tape grew for minutes
+    (219 s to analyze); now refused once it passes MAX_LIE_OPERATIONS, naming the
+    output and the derivative. The timeout only catches a hang (no timing asserted)."""
+    path = tmp_path / "nlchain50.toml"
+    path.write_text(_nonlinear_chain(50), encoding="utf-8")
+    proc = _run_cli([verb, str(path)], tmp_path)
+    lines = proc.stderr.splitlines()
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert len(lines) == 1 and lines[0].startswith("error: output 'x1': its Lie derivatives need "
+                                                   "more than 20000 operations by L_f^"), lines
+    assert "of at most 50" in lines[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["nlchain50.toml"]
+
+
+def test_the_lie_limit_leaves_ordinary_plants_alone():
+    """The limit is far above what real plants need: every example's Lie pass, and the
+    nonlinear chain of relative degree 10, stay well below it (counted on the tape)."""
+    from ude_design.model import analysis as A
+    import tomllib
+    from ude_design.model.plantfile import parse_plant_file, load_plant_file
+    sizes = []
+    original = A._lie_pass
+
+    def counting(*args, **kw):
+        out = original(*args, **kw)
+        sizes.append(len(out[0]))
+        return out
+    plants = [load_plant_file(str(p)).plant for p in sorted(EXAMPLES.glob("*.toml"))]
+    plants.append(parse_plant_file(tomllib.loads(_nonlinear_chain(10))).plant)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        A._lie_pass = counting
+        try:
+            for plant in plants:
+                A.analyze(plant)
+        finally:
+            A._lie_pass = original
+    assert sizes and max(sizes) < A.MAX_LIE_OPERATIONS / 10, sizes
+
+
+def test_the_linear_chain_of_relative_degree_100_is_refused(tmp_path):
+    """A guard (fixed before issue 18's scale item): the linear chain at n = 100 gets the
+    double-precision refusal, not a run of minutes."""
+    path = tmp_path / "chain100.toml"
+    path.write_text(chain(100), encoding="utf-8")
+    proc = _run_cli(["design", str(path)], tmp_path)
+    lines = proc.stderr.splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and "double precision" in lines[0], proc.stderr

@@ -71,7 +71,7 @@ from .bridge import to_casadi
 from ..errors import AnalysisError, RelativeDegreeError, require
 from .equilibrium import EQUILIBRIUM_TOL, PlantFunctions, output_equilibrium
 from .plant import TIME, Plant
-from .program import Program, Tape, expr_text
+from .program import Program, Tape, TapeLimit, expr_text
 
 __all__ = [
     "Analysis",
@@ -603,12 +603,38 @@ def _check_a_bar(choice, lams, computed: list[np.ndarray]) -> tuple[str, list[np
 # ---------------------------------------------------------------------------
 # the analysis
 
+#: Most assignments the Lie pass may make (the shared subexpressions of the outputs'
+#: derivatives). The chain x_i' = x_(i+1) + 0.1 sin x_i reaches it at relative degree
+#: about 21; the examples need fewer than 20, the benchmark chain of relative degree 12
+#: 4301. A control law beyond it does not fit a microcontroller's sample (20000
+#: operations, most of them multiplications, are some 10^5 cycles), and the tape's
+#: growth would take minutes before any other stage could refuse the design.
+MAX_LIE_OPERATIONS = 20_000
+
 
 def _lie_pass(plant: Plant, which: str, prefix: str, lams=None, *, with_time: bool = False,
               nominal_subs=None, num=None, notes=None):
     """Lie derivatives on one model; returns per output (h_0..h_lambda, Lg row) and the tape."""
     f, g, c = plant.model(which)
-    tape = Tape(prefix)
+    tape = Tape(prefix, limit=MAX_LIE_OPERATIONS)
+    tape.position = (0, 0)      # (output, derivative) being taken, for the message
+    try:
+        return _lie_pass_on(tape, plant, f, g, c, lams, with_time=with_time,
+                            nominal_subs=nominal_subs, num=num, notes=notes)
+    except TapeLimit:
+        i, k = tape.position
+        oname = plant.output_names[i]
+        raise AnalysisError(
+            f"output {oname!r}: its Lie derivatives need more than {MAX_LIE_OPERATIONS} "
+            f"operations by L_f^{k + 1} (derivative {k + 1} of at most {plant.n}, the input not "
+            "reached before): a control law that large does not fit a microcontroller's sample "
+            "(nor double precision at that relative degree); choose an output of lower relative "
+            "degree or a smaller model (docs/design.md, numeric limits)") from None
+    finally:
+        tape.limit = None       # later stages add to the tape without a limit
+
+
+def _lie_pass_on(tape, plant, f, g, c, lams, *, with_time, nominal_subs, num, notes):
     fdir = {x: tape.intern(fx) for x, fx in zip(plant.states, f) if fx != 0}
     if with_time:
         fdir[TIME] = sp.Integer(1)
@@ -622,6 +648,7 @@ def _lie_pass(plant: Plant, which: str, prefix: str, lams=None, *, with_time: bo
         limit = plant.n if lams is None else lams[i]
         row = None
         for k in range(limit):
+            tape.position = (i, k)
             lg = [tape.tangent(h, gdirs[j], ("g", j)) for j in range(plant.m)]
             if lams is None:
                 nonzero = [

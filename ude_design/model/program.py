@@ -24,7 +24,7 @@ from typing import Iterable, Mapping, Sequence
 
 import sympy as sp
 
-__all__ = ["Program", "Tape", "display_expr", "expr_text"]
+__all__ = ["Program", "Tape", "TapeLimit", "display_expr", "expr_text"]
 
 #: Programs whose inlined results have at most this many operations are shown
 #: written out; bigger ones in the common-subexpression form ``w1 = ...; result``.
@@ -196,6 +196,15 @@ def _tree_ops(expr: sp.Expr, cost: Mapping) -> int:
     return max(len(expr.args) - 1, 1) + sum(_tree_ops(a, cost) for a in expr.args)
 
 
+class TapeLimit(Exception):
+    """A :class:`Tape` reached its ``limit`` of assignments (the caller says why in
+    its own words; see ``ude_design.model.analysis``)."""
+
+    def __init__(self, limit: int):
+        super().__init__(f"the tape reached its limit of {limit} assignments")
+        self.limit = limit
+
+
 class Tape:
     """Builder of programs with interned subexpressions and memoised derivatives.
 
@@ -204,13 +213,20 @@ class Tape:
     prefix : str
         Names of the assigned symbols (``w1``, ``w2``, ...); choose one that no
         plant symbol uses.
+    limit : int, optional
+        Raise :class:`TapeLimit` instead of making assignment ``limit + 1`` (None:
+        no limit). The attribute may be changed later.
     """
 
-    def __init__(self, prefix: str = "w"):
+    def __init__(self, prefix: str = "w", limit: int | None = None):
         self.prefix = prefix
+        self.limit = limit
         self._defs: dict = {}
         self._lookup: dict = {}
         self._tangents: dict = {}
+
+    def __len__(self) -> int:
+        return len(self._defs)
 
     # ---------------------------------------------------------------- interning
     def intern(self, expr: sp.Expr) -> sp.Expr:
@@ -220,6 +236,8 @@ class Tape:
             return expr
         sym = self._lookup.get(expr)
         if sym is None:
+            if self.limit is not None and len(self._defs) >= self.limit:
+                raise TapeLimit(self.limit)
             sym = sp.Symbol(f"{self.prefix}{len(self._defs) + 1}", real=True)
             self._defs[sym] = expr
             self._lookup[expr] = sym

@@ -584,6 +584,21 @@ def test_an_output_that_a_state_only_integrates_is_warned(tmp_path, monkeypatch,
     assert "only integrates" not in capsys.readouterr().out
 
 
+def test_generate_warns_of_an_integrated_output_on_stderr(tmp_path, monkeypatch, capsys):
+    """generate printed only the FAIL verdict; it now names the likely wrong output too."""
+    monkeypatch.chdir(tmp_path)
+    path = tmp_path / "pend.toml"
+    path.write_text(PEND_RATE, encoding="utf-8")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert main(["generate", str(path), "-o", str(tmp_path / "lib")]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert [line for line in err if "only integrates" in line] == [
+        "warning: state 'th' only integrates the output 'w' (th' = w): no controller of this "
+        "output regulates th, which drifts; if 'th' was meant, write outputs = [\"th\"] (or "
+        "drop the state 'th' for control of 'w' alone)"], err
+
+
 @pytest.mark.parametrize("example", sorted(p.name for p in EXAMPLES.glob("*.toml")))
 def test_no_example_is_warned_for_an_integrated_output(example):
     from ude_design.model.analysis import _integrated_output_warnings

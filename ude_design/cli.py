@@ -223,6 +223,9 @@ def _cmd_generate(args) -> int:
     if failing:
         print(f"warning: the design's linear verdict is FAIL ({failing}); the library is written "
               "as asked (ude-design design shows the eigenvalues)", file=sys.stderr)
+    for text in d.analysis.warnings:        # the likely wrong output (docs/design.md, Warnings)
+        if " only integrates the output " in text:
+            print(f"warning: {text}", file=sys.stderr)
     return 0
 
 

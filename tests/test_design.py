@@ -199,7 +199,8 @@ def test_default_design_of_a_third_order_plant_has_no_spurious_warning():
 ])
 def test_each_structure_builds(wr_an, structure, nstate, nmeas):
     spec = paper_spec(structure=structure,
-                      observer={"poles": [-100.0, -100.0]} if structure == "observer_iol_udem" else None)
+                      observer={"poles": [-100.0, -100.0]} if structure == "observer_iol_udem" else None,
+                      ude=None if structure == "iol" else {"tau": 0.01})     # iol has no tau
     d = quiet_design(wr_an, spec)
     c = d.controller
     assert d.structure == structure == c.structure
@@ -217,7 +218,7 @@ def _wing_rock_a(x0, x1):
 
 def test_iol_controller_is_eq_4(wr_an):
     # u = (v - a(x))/b(x), v = r'' + m1 (r - phi) + m2 (r' - p)   (eqs. 4, 6)
-    c = quiet_design(wr_an, paper_spec(structure="iol", observer=None)).controller
+    c = quiet_design(wr_an, paper_spec(structure="iol", observer=None, ude=None)).controller
     f = controller_function(c)
     for _ in range(5):
         x = RNG.uniform(-1, 1, 2)

@@ -544,7 +544,8 @@ def test_mimo_loops(mimo):
 # ======================================================== the other structures
 @pytest.fixture(scope="module")
 def structures(wr_an):
-    return {name: analysed(wr_an, spec(structure=name, observer=None))
+    return {name: analysed(wr_an, spec(structure=name, observer=None,
+                                       **({"ude": None} if name == "iol" else {})))   # no tau
             for name in ("iol", "iol_ude", "iol_udem")}
 
 

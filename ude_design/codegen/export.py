@@ -26,8 +26,8 @@ from .buildfiles import cmake_fragment, example_main
 from .graph import ControllerGraph, build_graph
 from .refgen import reference_files
 
-__all__ = ["CLibrary", "generate_library", "write_library", "PRECISIONS", "RESTART_AT",
-           "shaping_versions"]
+__all__ = ["CLibrary", "ReadOnly", "generate_library", "write_library", "PRECISIONS",
+           "RESTART_AT", "shaping_versions"]
 
 PRECISIONS = ("float", "double")
 #: Default of ``<NAME>_RESTART_AT``: consecutive samples with non-finite computed
@@ -204,8 +204,7 @@ def generate_library(design, precision: str = "double", graph: ControllerGraph |
     facts = _facts(design, graph, precision)
     src_body = _source(design, graph, precision, facts)
     hdr_body = _header(design, graph, precision, facts)
-    digest = hashlib.sha256((hdr_body + "\0" + src_body).encode()).hexdigest()
-    facts["content_hash"] = f"sha256:{digest}"
+    facts["content_hash"] = _content_hash(hdr_body, src_body)
     name = facts["name"]
     hdr = hdr_body.replace("@HASH@", facts["content_hash"])
     src = src_body.replace("@HASH@", facts["content_hash"])
@@ -279,6 +278,11 @@ def write_library(lib: CLibrary, directory: str | Path, *, force: bool = False) 
     return written
 
 
+def _content_hash(hdr_body: str, src_body: str) -> str:
+    """``sha256:...`` of the header and source with ``@HASH@`` where the hash goes."""
+    return "sha256:" + hashlib.sha256((hdr_body + "\0" + src_body).encode()).hexdigest()
+
+
 def _check_content_hash(lib: CLibrary) -> None:
     """Refuse a library whose header or source no longer hash to its manifest's
     ``content_hash`` (files changed after :func:`generate_library`)."""
@@ -290,8 +294,8 @@ def _check_content_hash(lib: CLibrary) -> None:
     ok = isinstance(hdr, str) and isinstance(src, str) and isinstance(recorded, str) \
         and recorded == lib.manifest.get("content_hash")
     if ok:
-        body = (hdr.replace(recorded, "@HASH@") + "\0" + src.replace(recorded, "@HASH@")).encode()
-        ok = f"sha256:{hashlib.sha256(body).hexdigest()}" == recorded
+        bodies = (hdr.replace(recorded, "@HASH@"), src.replace(recorded, "@HASH@"))
+        ok = _content_hash(*bodies) == recorded
     if not ok:
         raise CodegenError(f"the {lib.name} library's header and source do not match the content "
                            "hash its manifest records (changed after generate_library?); "

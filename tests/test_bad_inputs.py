@@ -530,6 +530,8 @@ def test_remaining_plant_files(tmp_path, monkeypatch, capsys, key, text, verb, e
 REMAINING_COMMAND_LINES = [
     ("seed_2_64", ["robustness", "wing-rock", "--seed", "18446744073709551616", "-o", "rb"],
      "--seed must be at most 18446744073709551615"),
+    ("samples_2_64", ["robustness", "wing-rock", "--samples", "18446744073709551616", "-o", "rb"],
+     "--samples must be at most 1000000"),
     ("scheduler_port_word", ["robustness", "wing-rock", "--scheduler", "tcp://127.0.0.1:BADPORT",
                              "-o", "rb"], "the port 'BADPORT' is not a number from 1 to 65535"),
     ("scheduler_port_99999", ["robustness", "wing-rock", "--scheduler", "tcp://127.0.0.1:99999",

@@ -129,10 +129,14 @@ class Controller:
             raise SimulationError(f"{self.name}: {what} must be {n} real number(s), got "
                                   f"{values!r} ({exc})") from None
         if raw.dtype.kind not in "fiu":
-            bad = next((v for v in raw.ravel() if v is None or isinstance(v, (bool, np.bool_, str,
-                        complex))), raw.dtype)
+            kinds = {"b": "booleans", "c": "complex numbers", "U": "strings", "S": "bytes"}
+            why = kinds.get(raw.dtype.kind) or repr(next(
+                (v for v in raw.ravel() if v is None or not isinstance(v, (int, float))), None))
             raise SimulationError(f"{self.name}: {what} must be {n} real number(s), got "
-                                  f"{values!r} ({bad!r} is not a real number)")
+                                  f"{values!r} ({why} are not real numbers)"
+                                  if raw.dtype.kind in kinds else
+                                  f"{self.name}: {what} must be {n} real number(s), got "
+                                  f"{values!r} ({why} is not a real number)")
         if raw.shape not in ((n,),) and not (n == 1 and raw.shape == ()):
             raise SimulationError(f"{self.name}: {what} needs shape ({n},), got shape "
                                   f"{raw.shape} ({raw.size} entries)")

@@ -72,7 +72,7 @@ from ..errors import AnalysisError, RelativeDegreeError, require
 from .equilibrium import EQUILIBRIUM_TOL, PlantFunctions, output_equilibrium
 from .plant import TIME, Plant
 from .scales import state_scales
-from .program import Program, Tape, expr_text
+from .program import Program, Tape, TapeLimit, expr_text
 
 __all__ = [
     "Analysis",
@@ -630,12 +630,38 @@ def _check_a_bar(choice, lams, computed: list[np.ndarray]) -> tuple[str, list[np
 # ---------------------------------------------------------------------------
 # the analysis
 
+#: Most assignments the Lie pass may make (the shared subexpressions of the outputs'
+#: derivatives). The chain x_i' = x_(i+1) + 0.1 sin x_i reaches it at relative degree
+#: about 21; the examples need fewer than 20, the benchmark chain of relative degree 12
+#: 4301. A control law beyond it does not fit a microcontroller's sample (20000
+#: operations, most of them multiplications, are some 10^5 cycles), and the tape's
+#: growth would take minutes before any other stage could refuse the design.
+MAX_LIE_OPERATIONS = 20_000
+
 
 def _lie_pass(plant: Plant, which: str, prefix: str, lams=None, *, with_time: bool = False,
               nominal_subs=None, num=None, notes=None):
     """Lie derivatives on one model; returns per output (h_0..h_lambda, Lg row) and the tape."""
     f, g, c = plant.model(which)
-    tape = Tape(prefix)
+    tape = Tape(prefix, limit=MAX_LIE_OPERATIONS)
+    tape.position = (0, 0)      # (output, derivative) being taken, for the message
+    try:
+        return _lie_pass_on(tape, plant, f, g, c, lams, with_time=with_time,
+                            nominal_subs=nominal_subs, num=num, notes=notes)
+    except TapeLimit:
+        i, k = tape.position
+        oname = plant.output_names[i]
+        raise AnalysisError(
+            f"output {oname!r}: its Lie derivatives need more than {MAX_LIE_OPERATIONS} "
+            f"operations by L_f^{k + 1} (derivative {k + 1} of at most {plant.n}, the input not "
+            "reached before): a control law that large does not fit a microcontroller's sample "
+            "(nor double precision at that relative degree); choose an output of lower relative "
+            "degree or a smaller model (docs/design.md, numeric limits)") from None
+    finally:
+        tape.limit = None       # later stages add to the tape without a limit
+
+
+def _lie_pass_on(tape, plant, f, g, c, lams, *, with_time, nominal_subs, num, notes):
     fdir = {x: tape.intern(fx) for x, fx in zip(plant.states, f) if fx != 0}
     if with_time:
         fdir[TIME] = sp.Integer(1)
@@ -649,6 +675,7 @@ def _lie_pass(plant: Plant, which: str, prefix: str, lams=None, *, with_time: bo
         limit = plant.n if lams is None else lams[i]
         row = None
         for k in range(limit):
+            tape.position = (i, k)
             lg = [tape.tangent(h, gdirs[j], ("g", j)) for j in range(plant.m)]
             if lams is None:
                 nonzero = [
@@ -878,6 +905,7 @@ def analyze(plant: Plant, *, known_linear: str | Sequence = "jacobian",
         from dataclasses import replace as _replace
         zd = _replace(zd, coordinates=coords, dynamics=dyn)
 
+    warn_list.extend(_integrated_output_warnings(plant))
     for text in warn_list:
         warnings.warn(text, UdeDesignWarning, stacklevel=2)
 
@@ -962,6 +990,38 @@ def _zero_dynamics_expressions(plant, T, lams, xi_nom, a_nom, b_nom, x0):
     return coords, tuple(f"eta{j + 1}' = {expr_text(e)}  with  {cons}" for j, e in enumerate(eta_dot))
 
 
+def _integrated_output_warnings(plant: Plant) -> list:
+    """A warning per state that only integrates the outputs (an output named like the
+    wrong state: ``outputs = ["w"]`` for ``th' = w`` where ``th`` was meant).
+
+    The rule: an output is a bare state, and another state ``x_j``, not an output, has
+    dynamics that are a function of the bare-state outputs alone (no other state, no
+    input, ``x_j`` itself not among them), not zero. Then ``x_j`` is the integral of the
+    outputs: no controller of these outputs acts on it, and it drifts (a zero-dynamics
+    eigenvalue at 0). Speed control of a plant that also models its angle is such a
+    case on purpose; the warning then says what to drop.
+    """
+    bare = {c: name for c, name in zip(plant.outputs, plant.output_names) if c in set(plant.states)}
+    if not bare or plant.n == plant.m:
+        return []
+    outs = set(plant.outputs)
+    inputs = set(plant.inputs)
+    f, g, _ = plant.model("symbolic")
+    out = []
+    for x, fx, row in zip(plant.states, f, g):
+        if x in outs or fx == 0 or any(e != 0 for e in row):
+            continue
+        used = (fx.free_symbols & set(plant.states)) | (fx.free_symbols & inputs)
+        if used and used <= set(bare) and x not in used:
+            names = ", ".join(repr(bare[c]) for c in sorted(used, key=str))
+            out.append(
+                f"state {x.name!r} only integrates the output {names} ({x.name}' = "
+                f"{expr_text(fx)}): no controller of this output regulates {x.name}, which "
+                f"drifts; if {x.name!r} was meant, write outputs = [\"{x.name}\"] (or drop the "
+                f"state {x.name!r} for control of {names} alone)")
+    return out
+
+
 def _fmt_point(names, values) -> str:
     return "{" + ", ".join(f"{k} = {v:.6g}" for k, v in zip(names, values)) + "}"
 
@@ -986,6 +1046,14 @@ def _equilibrium_operating_point(plant: Plant, notes: list) -> Plant:
         others = [fns.evaluate(x0 + dx, u0 + 0.5) for dx in (0.37, -1.3)]
         if all(not (np.all(np.isfinite(o[0])) and np.all(np.isfinite(o[3]))) for o in others):
             bad = [xs[i] for i in np.flatnonzero(~np.isfinite(F))] or ["the outputs"]
+            vals = np.concatenate([np.ravel(F), np.ravel(y0)])
+            if np.isnan(vals).any() and not np.isinf(vals).any():
+                # NaN everywhere is a domain error (asin(c) with c = 2), not an overflow
+                raise AnalysisError(
+                    f"the nominal dynamics ({', '.join(f'd{b}/dt' for b in bad)}) are NaN at the "
+                    "operating point and at the other points tried: a term is outside its real "
+                    "domain there (a domain error such as asin(x + 3) or sqrt(x - 5), not an "
+                    "overflow); check the model and its parameter values")
             raise AnalysisError(
                 f"the nominal dynamics ({', '.join(f'd{b}/dt' for b in bad)}) are not finite at the "
                 f"operating point nor elsewhere: a constant overflows (such as 2.0**10000 or "

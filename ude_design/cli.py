@@ -116,6 +116,12 @@ def _design_overrides(args) -> dict:
             raise DesignError(f"--discretization must be one of {', '.join(METHODS)}, got "
                               f"{args.discretization!r}")
         out["discretization"] = args.discretization
+    if getattr(args, "observer_form", None) is not None:
+        from .design.exact import FORMS
+        if args.observer_form not in FORMS:
+            raise DesignError(f"--observer-form must be one of {', '.join(FORMS)}, got "
+                              f"{args.observer_form!r}")
+        out["observer_form"] = args.observer_form
     if getattr(args, "structure", None) is not None:
         from .design.structures import names as structure_names
         if args.structure not in structure_names():
@@ -140,7 +146,11 @@ def _add_design_options(p) -> None:
     p.add_argument("--tau", metavar="SECONDS", help="UDE filter time constant")
     p.add_argument("--sample-time", metavar="SECONDS", help="controller sample time")
     p.add_argument("--discretization", metavar="METHOD",
-                   help="euler | tustin | zoh | rk4")
+                   help="euler | tustin | zoh | rk4 (a continuous design emulated) | exact "
+                        "(designed on the sampled model)")
+    p.add_argument("--observer-form", metavar="FORM",
+                   help="current (u_k from the estimate corrected with y_k; exact only) | "
+                        "predictive (observer structures)")
     from .design.structures import names as structure_names
     p.add_argument("--structure", metavar="NAME", help=" | ".join(structure_names()))
     p.add_argument("--allow-unstable", action="store_true",

@@ -20,6 +20,13 @@ sampled separately, see :mod:`ude_design.stability`), so each method is a pair
     (computed with mpmath at 40 digits, so the C text does not depend on the
     machine's linear algebra).
 
+``exact``
+    Not an emulation: the controller is designed on the sampled model
+    (:mod:`ude_design.design.exact`) and gives its map ``x_next`` itself, with
+    ``s' = (x_next - s)/T`` for the tools written for ``s'``. On that form the pair
+    is Euler's (``A_d = I + T A_c``), which turns it back into ``x_next`` exactly at
+    the design's ``T``; at another ``T`` the controller is redesigned first.
+
 ``exact_pair`` gives rationals (for code); ``numeric_pair`` floats (for scans).
 """
 
@@ -33,9 +40,12 @@ import sympy as sp
 
 from ..errors import DesignError
 
-__all__ = ["METHODS", "exact_pair", "numeric_pair"]
+__all__ = ["METHODS", "EMULATIONS", "exact_pair", "numeric_pair"]
 
-METHODS = ("euler", "tustin", "zoh", "rk4")
+#: The emulations of a continuous design.
+EMULATIONS = ("euler", "tustin", "zoh", "rk4")
+#: Every ``[design].discretization``: the emulations and the exact discrete design.
+METHODS = EMULATIONS + ("exact",)
 
 
 def _check(method: str) -> None:
@@ -51,7 +61,7 @@ def exact_pair(A: sp.Matrix, T, method: str) -> tuple[sp.Matrix, sp.Matrix]:
     if n == 0:
         return sp.zeros(0, 0), sp.zeros(0, 0)
     T = sp.Rational(repr(float(T)))
-    if method == "euler":
+    if method in ("euler", "exact"):
         return I + T * A, T * I
     if method == "rk4":
         Ad, Bd, P = sp.zeros(n, n), sp.zeros(n, n), I
@@ -82,7 +92,7 @@ def numeric_pair(A: np.ndarray, T: float, method: str) -> tuple[np.ndarray, np.n
     _check(method)
     n = A.shape[0]
     I = np.eye(n)
-    if method == "euler":
+    if method in ("euler", "exact"):
         return I + T * A, T * I
     if method == "rk4":
         Ad, Bd, P = np.zeros((n, n)), np.zeros((n, n)), I
@@ -220,11 +230,11 @@ def discrete_step(controller, T: float, method: str) -> DiscreteStep:
     if getattr(c, "x_next", None) is not None:
         # a discrete-native controller (iol_tdc): its map itself; its sdot = (x_next - s)/T
         # is that map under forward Euler at this T, the only method it accepts
-        if method != "euler" or float(T) != float(c.sample_time):
+        if method not in ("euler", "exact") or float(T) != float(c.sample_time):
             raise DesignError(f"{c.structure} is defined in discrete time at T = {c.sample_time:g} s "
-                              f"(its own map, euler); asked for {method} at T = {float(T):g} s")
+                              f"(its own map); asked for {method} at T = {float(T):g} s")
         x_next = list(c.x_next)
-    elif method == "euler":
+    elif method in ("euler", "exact"):
         x_next = [c.s[i] + Tq * c.sdot[i] for i in range(n)]
     else:
         nxt = Ad * svec + Bd * h                                  # sdot = A_c s + h

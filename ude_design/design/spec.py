@@ -15,7 +15,8 @@ achieved poles, the continuous controller model and its discrete step.
     known_linear = "jacobian"         # read by the analysis
     b0 = "nominal"                    # read by the analysis
     sample_time = 0.001
-    discretization = "euler"          # euler | tustin | zoh | rk4
+    discretization = "euler"          # euler | tustin | zoh | rk4 | exact
+    observer_form = "current"         # current | predictive (observer structures)
     saturation = { min = -10.0, max = 10.0 }        # optional
 
 ``outer``, ``observer`` and ``ude`` are one table for every output or a list of
@@ -70,7 +71,8 @@ from ..model.plantfile import thaw
 __all__ = ["DesignSpec", "Design", "design", "parse_pole_list", "PerOutput"]
 
 _KNOWN_KEYS = {"structure", "outer", "observer", "ude", "known_linear", "b0", "sample_time",
-               "discretization", "saturation", "checks", "allow_unstable", "reference"}
+               "discretization", "saturation", "checks", "allow_unstable", "reference",
+               "observer_form"}
 
 #: ``[design.checks]``: thresholds of the fragility checks (see docs/design.md,
 #: "What the verdict means"); the stability stage applies them.
@@ -147,7 +149,12 @@ class DesignSpec:
     sample_time : float, default 0.001
         Controller sample time (s), 1e-8 to 1e8.
     discretization : str, default "euler"
-        ``euler``, ``tustin``, ``zoh`` or ``rk4``.
+        ``euler``, ``tustin``, ``zoh``, ``rk4`` (a continuous design emulated) or
+        ``exact`` (designed on the sampled model, :mod:`ude_design.design.exact`).
+    observer_form : str, optional
+        ``current`` (the estimate corrected with ``y_k`` before ``u_k``) or
+        ``predictive``; observer structures only. Default: ``current`` with
+        ``exact``, ``predictive`` (the only form an emulation has) otherwise.
     saturation : mapping, optional
         ``{"min": ..., "max": ...}``, a number or one per input each.
     checks : mapping, optional
@@ -180,6 +187,7 @@ class DesignSpec:
     checks: object = None
     allow_unstable: bool = False
     reference: object = None        # [design.reference]: the setpoint filter (codegen/refgen.py)
+    observer_form: object = None    # current | predictive (None: the default of the method)
     #: ``(table, option)`` pairs: the tables :meth:`with_overrides` replaced, so that
     #: messages about them name the option the user wrote (``"--outer-poles"``)
     overridden: tuple = field(default=(), compare=False)
@@ -194,7 +202,7 @@ class DesignSpec:
             raise DesignError(f"{where}: unknown key(s) {sorted(unknown)}; valid: {sorted(_KNOWN_KEYS)}")
         kw = {k: table[k] for k in ("structure", "outer", "observer", "ude", "sample_time",
                                     "discretization", "saturation", "checks", "allow_unstable",
-                                    "reference")
+                                    "reference", "observer_form")
               if k in table}
         if not isinstance(kw.get("allow_unstable", False), bool):
             raise DesignError(f"{where}.allow_unstable must be true or false, "
@@ -203,7 +211,7 @@ class DesignSpec:
 
     def with_overrides(self, *, observer_poles=None, outer_poles=None, tau=None,
                        sample_time=None, discretization=None, structure=None,
-                       implemented_poles=None, allow_unstable=None,
+                       implemented_poles=None, allow_unstable=None, observer_form=None,
                        origin: str | None = None) -> "DesignSpec":
         """This spec with command-line style overrides (None: keep).
 
@@ -267,6 +275,8 @@ class DesignSpec:
             spec = replace(spec, sample_time=sample_time)
         if discretization is not None:
             spec = replace(spec, discretization=discretization)
+        if observer_form is not None:
+            spec = replace(spec, observer_form=observer_form)
         return spec
 
 
@@ -302,6 +312,8 @@ class Design:
         Per output, poles (complex).
     controller : ControllerModel
     warnings : tuple of str
+    observer_form : str or None
+        ``"current"`` or ``"predictive"`` for the observer structures, None otherwise.
     """
 
     analysis: Analysis = field(repr=False)
@@ -323,6 +335,7 @@ class Design:
     warnings: tuple = ()
     checks: dict = field(default_factory=lambda: dict(CHECK_DEFAULTS))
     default_observer: bool = False
+    observer_form: object = None
 
     @property
     def plant(self):
@@ -471,6 +484,13 @@ def design(analysis: Analysis, spec: DesignSpec | None = None) -> Design:
         raise DesignError(f"[design].discretization {spec.discretization!r} is not one of "
                           f"{', '.join(METHODS)}")
     structure.check_design(spec, analysis)
+    exact = spec.discretization == "exact"
+    if exact and not structure.exact_design:
+        with_exact = [n for n in structures.names() if structures.get(n).exact_design]
+        raise DesignError(f"[design].discretization = \"exact\" is not available for "
+                          f"{spec.structure} (it has an exact discrete design for "
+                          f"{', '.join(with_exact)}); choose euler, tustin, zoh or rk4")
+    form = _observer_form(spec, structure)
     with _named_option(spec, "outer", m):
         outer_specs = _per_channel(spec.outer, m, "outer")
     with _named_option(spec, "observer", m):
@@ -484,12 +504,19 @@ def design(analysis: Analysis, spec: DesignSpec | None = None) -> Design:
         with _named_option(spec, "outer", m):
             coeffs, req = spec_polynomial(o, lam, where)
             _check_stable_poles(req, where, spec.allow_unstable, warn)
-            mg = outer_gains(coeffs)
-            limits.check_placed_poles(req, np.concatenate([[1.0], limits.gain_floats(mg[::-1], where)]),
-                                      mg, where)
+            if exact:
+                # a discrete state feedback on the sampled chain (design/exact.py)
+                from .exact import outer_design
+                a_out = (analysis.ude_form.a_bar[i] if structure.model == "ude_form"
+                         else [0.0] * lam)
+                mg, placed = outer_design([float(v) for v in a_out], req, T, where)
+            else:
+                mg = outer_gains(coeffs)
+                limits.check_placed_poles(
+                    req, np.concatenate([[1.0], limits.gain_floats(mg[::-1], where)]), mg, where)
         m_gains.append(mg)
         out_req.append(req)
-        out_ach.append(_eig(companion([-v for v in mg])))
+        out_ach.append(placed if exact else _eig(companion([-v for v in mg])))
 
     realisations = set()
     defaulted: list = []
@@ -524,7 +551,7 @@ def design(analysis: Analysis, spec: DesignSpec | None = None) -> Design:
                 analysis=analysis, i=i, lam=lam, a_bar=tuple(analysis.ude_form.a_bar[i]),
                 observer=ob, tau=u.get("tau"), order=order, outer_poles=tuple(out_req[i]),
                 sample_time=T, allow_unstable=spec.allow_unstable, where=where_o,
-                where_ude=where, warn=warn))
+                where_ude=where, warn=warn, discretization=spec.discretization, form=form))
         if structure.observer_keys:
             Ls.append(est.L)
             obs_req.append(est.requested)
@@ -546,7 +573,8 @@ def design(analysis: Analysis, spec: DesignSpec | None = None) -> Design:
     checks = _checks_table(spec.checks)
     reference_poles(spec.reference, lams, out_ach, plant.output_names)  # [design.reference]
     controller = build_controller(analysis, spec.structure, m_gains=m_gains, L=Ls, tau=taus,
-                                  order=orders, realisation=realisation, sample_time=T)
+                                  order=orders, realisation=realisation, sample_time=T,
+                                  form=form if exact else None)
     for text in warn:
         warnings.warn(text, UdeDesignWarning, stacklevel=2)
     return Design(
@@ -557,8 +585,30 @@ def design(analysis: Analysis, spec: DesignSpec | None = None) -> Design:
         outer_requested=tuple(out_req), outer_achieved=tuple(out_ach),
         observer_requested=tuple(obs_req), observer_achieved=tuple(obs_ach),
         controller=controller, warnings=tuple(warn), checks=checks,
-        default_observer=bool(defaulted),
+        default_observer=bool(defaulted), observer_form=form,
     )
+
+
+def _observer_form(spec: DesignSpec, structure) -> str | None:
+    """``[design].observer_form`` validated; its default (None without an observer)."""
+    form = spec.observer_form
+    if form is None:
+        if not structure.observer:
+            return None
+        return "current" if spec.discretization == "exact" else "predictive"
+    from .exact import FORMS
+    if form not in FORMS:
+        raise DesignError(f"[design].observer_form {form!r} is not one of {', '.join(FORMS)}")
+    if not structure.observer:
+        with_obs = [n for n in structures.names() if structures.get(n).observer]
+        raise DesignError(f"[design].observer_form applies to the observer structures "
+                          f"({', '.join(with_obs)}); {spec.structure} has no observer")
+    if form == "current" and spec.discretization != "exact":
+        raise DesignError(f"[design].observer_form = \"current\" needs discretization = "
+                          f"\"exact\" (the current form corrects with y_k through the discrete "
+                          f"observer's gain; {spec.discretization} emulates the continuous observer, "
+                          "whose form is predictive)")
+    return form
 
 
 def _checks_table(value) -> dict:

@@ -216,9 +216,12 @@ def paper_eq36_matrix(design) -> np.ndarray | None:
     numpy.ndarray or None
         None for a structure the paper's eq. 36 does not describe (``observer_iol_eso``,
         ``iol_tdc``): each structure gives its own block
-        (:meth:`~ude_design.design.structures.base.Structure.eq36_block`).
+        (:meth:`~ude_design.design.structures.base.Structure.eq36_block`), and for an
+        exact discrete design (eq. 36 is the continuous-time loop).
     """
     st = structures.of(design)
+    if getattr(design, "discretization", None) == "exact":
+        return None
     blocks = []
     for i, lam in enumerate(design.analysis.relative_degree):
         mg = [float(v) for v in design.m[i]]
@@ -280,12 +283,18 @@ def _max_stable_T(ctrl, plant, method: str, continuous_stable: bool) -> float:
     if not continuous_stable:
         return 0.0
     at = ctrl if callable(ctrl) else (lambda T: ctrl)
+
+    def rho_at(T):
+        try:
+            c = at(T)
+        except DesignError:             # an exact redesign refused there (aliasing modes)
+            return float("inf")
+        with np.errstate(over="ignore", invalid="ignore"):
+            return _rho(discrete_closed_loop(c, plant, T, method))
     grid = np.logspace(-7, 4, 221)
     last_ok = None
     for T in grid:
-        with np.errstate(over="ignore", invalid="ignore"):
-            D = discrete_closed_loop(at(T), plant, T, method)
-        if _rho(D) < 1.0 - 1e-12:
+        if rho_at(T) < 1.0 - 1e-12:
             last_ok = T
         else:
             break
@@ -296,7 +305,7 @@ def _max_stable_T(ctrl, plant, method: str, continuous_stable: bool) -> float:
     lo, hi = last_ok, T
     for _ in range(50):
         mid = np.sqrt(lo * hi)
-        if _rho(discrete_closed_loop(at(mid), plant, mid, method)) < 1.0 - 1e-12:
+        if rho_at(mid) < 1.0 - 1e-12:
             lo = mid
         else:
             hi = mid
@@ -378,6 +387,35 @@ def _recommended(ctrl, plant, cont_eigs, method) -> float | None:
             continue
         z = np.linalg.eigvals(D)
         if _matches(cont_eigs, z, T):
+            best = T
+    return best
+
+
+def _recommended_exact(design, at_T, plant) -> float | None:
+    """The recommended sample time of an exact discrete design: the largest of the 1-2-5
+    series at which the loop redesigned there matches (:func:`_matches`) the continuous-time
+    loop of the same design emulated (the same poles; the limit of the exact design as
+    ``T -> 0``), both with ``plant``."""
+    from dataclasses import replace
+    from .spec import design as make_design
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        cont = make_design(design.analysis, replace(design.spec, discretization="zoh",
+                                                    observer_form=None))
+    cont_eigs = np.linalg.eigvals(closed_loop(linear_controller(cont), plant))
+    if not np.all(cont_eigs.real < -1e-9):
+        return None
+    best = None
+    for T in series_125(1e-6, 1e4):
+        try:
+            ctrl = at_T(T)
+        except DesignError:
+            continue
+        with np.errstate(over="ignore", invalid="ignore"):
+            D = discrete_closed_loop(ctrl, plant, T, "exact")
+        if _rho(D) >= 1:
+            continue
+        if _matches(cont_eigs, np.linalg.eigvals(D), T):
             best = T
     return best
 
@@ -826,9 +864,14 @@ def analyze_stability(design) -> Stability:
     ctrl_nom, p_nom, e_nom, e_dnom = _loop_sets(design, nom_point, fns)
     true_point = loop_equilibrium(design, "true", ctrl=fns)
     ctrl_true, p_true, e_true, e_dtrue = _loop_sets(design, true_point, fns)
+    exact = design.discretization == "exact"
     if native:
         why = (f"{design.structure} is a discrete-time scheme: only its sampled sets are "
                "defined, not the continuous-time ones")
+        if exact:
+            why = (f"the exact discrete design of {design.structure} is a discrete-time "
+                   "controller (designed on the sampled model): only its sampled sets are "
+                   "defined, not the continuous-time ones")
         for key in ("implemented", "implemented_nominal_plant", "implemented_true_plant"):
             not_defined[key] = why
         not_defined.setdefault("paper_eq36", why)
@@ -848,8 +891,16 @@ def analyze_stability(design) -> Stability:
         max_T = {design.discretization: _max_stable_T(at_T, p_nom, design.discretization,
                                                       bool(stable["discrete_nominal_plant"]))}
         rec = None
-        notes.append("recommended sample time: not defined (no continuous-time loop to match); "
-                     f"the largest stable sample time of the sampled loop is {max_T[design.discretization]:.4g} s")
+        if exact:
+            rec = _recommended_exact(design, at_T, p_nom) if stable["discrete_nominal_plant"] else None
+            notes.append("exact discrete design: the largest stable and the recommended sample "
+                         "time redesign the controller at each sample time (its gains depend on T); "
+                         "recommended: the loop's eigenvalues mapped back (ln z / T) within 10 % "
+                         "of the continuous-time design with the same poles")
+        else:
+            notes.append("recommended sample time: not defined (no continuous-time loop to match); "
+                         "the largest stable sample time of the sampled loop is "
+                         f"{max_T[design.discretization]:.4g} s")
     else:
         max_T = {m: _max_stable_T(ctrl_nom, p_nom, m, stable["implemented_nominal_plant"])
                  for m in METHODS}
@@ -900,8 +951,8 @@ def analyze_stability(design) -> Stability:
                   if stable["discrete_nominal_plant"] else [])
         interval = input_gain_interval(ctrl_nom, p_nom, T, design.discretization)
         notes.append("input gain ratio b/b0 for which the sampled nominal-plant loop is stable: "
-                     + _interval_text(interval) + " (time-delay control's condition at small T: "
-                     "0 < b/b0 < 2)")
+                     + _interval_text(interval) + ("" if exact else " (time-delay control's "
+                                                   "condition at small T: 0 < b/b0 < 2)"))
     else:
         margins = _margins(ctrl_nom, p_nom)
         checks = _checks(design, margins, e_nom) if stable["implemented_nominal_plant"] else []

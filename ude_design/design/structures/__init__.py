@@ -82,9 +82,28 @@ def get(name: str, where: str = "structure") -> Structure:
         raise DesignError(f"{where} {name!r} is not one of {', '.join(_REGISTRY)}") from None
 
 
+_EXACT_VIEWS: dict = {}
+
+
 def of(design) -> Structure:
-    """The structure of a design (or of anything with a ``structure`` name)."""
-    return get(design.structure)
+    """The structure of a design (or of anything with a ``structure`` name).
+
+    For a design with ``discretization = "exact"`` this is the structure seen as
+    discrete-native (:attr:`Structure.discrete_native`): the controller is its own
+    sampled map, and :meth:`Structure.linear_controller_at` redesigns it at another
+    sample time (its gains depend on ``T``).
+    """
+    st = get(design.structure)
+    if getattr(design, "discretization", None) != "exact" or st.discrete_native:
+        return st
+    view = _EXACT_VIEWS.get(st.name)
+    if view is None:
+        def linear_controller_at(self, d, T):
+            return self.exact_linear_controller(d, T)
+        cls = type(type(st).__name__ + "Exact", (type(st),),
+                   {"discrete_native": True, "linear_controller_at": linear_controller_at})
+        view = _EXACT_VIEWS[st.name] = cls()
+    return view
 
 
 def _register_builtins() -> None:

@@ -294,6 +294,11 @@ class EstimatorRequest:
         ``"[design].observer"`` / ``"[design].ude"`` (with ``[i]`` for MIMO), for messages.
     warn : list of str
         Warnings of the design so far (appended to in order).
+    discretization : str
+        ``[design].discretization``; ``"exact"``: place the estimator on the sampled model
+        (:mod:`ude_design.design.exact`).
+    form : str or None
+        ``[design].observer_form`` (observer structures): ``"current"`` or ``"predictive"``.
     """
 
     analysis: object
@@ -309,6 +314,8 @@ class EstimatorRequest:
     where: str
     where_ude: str
     warn: list = field(default_factory=list)
+    discretization: str = "euler"
+    form: object = None
 
     @property
     def fastest_outer(self) -> float:
@@ -419,6 +426,8 @@ class Structure:
         measurement fallback is then the observer's prediction).
     discrete_native : bool
         Defined in discrete time: only the sampled stability sets exist.
+    exact_design : bool
+        It has a design on the sampled model (``discretization = "exact"``).
     observer_keys : tuple of str
         Keys of ``[design].observer`` it accepts (empty: none).
     ude_keys : tuple of str
@@ -433,6 +442,7 @@ class Structure:
     ude_filter = False
     observer = False
     discrete_native = False
+    exact_design = False
     observer_keys: tuple = ()
     ude_keys: tuple = ("realisation",)
     #: How ``init()`` starts the controller (one line of the generated header).
@@ -522,6 +532,12 @@ class Structure:
         """The linearised controller at another sample time ``T`` (discrete-native
         structures, whose controller depends on ``T``); None otherwise."""
         return None
+
+    def exact_linear_controller(self, design, T: float):
+        """The linear controller of an exact discrete design (``discretization = "exact"``)
+        redesigned at sample time ``T``, in the pseudo-continuous form ``s' = (x_next -
+        s)/T`` (structures with :attr:`exact_design`)."""
+        raise DesignError(f"{self.name} has no exact discrete design")
 
     def __repr__(self) -> str:
         return f"<structure {self.name}>"

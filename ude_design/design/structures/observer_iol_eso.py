@@ -36,8 +36,8 @@ import numpy as np
 import sympy as sp
 
 from ...errors import DesignError
-from .base import (Estimator, Structure, check_stable_poles, default_bandwidth, eig_sorted,
-                   output_unit)
+from .base import (Builder, Estimator, Structure, _syms, check_stable_poles, default_bandwidth,
+                   eig_sorted, output_doc, output_unit)
 from .observer_iol_udem import build_observer, eso_of_polynomial
 
 __all__ = ["ObserverIolEso", "eso_gains", "eso_matrix"]
@@ -75,6 +75,70 @@ def _float_polynomial(a_bar, l) -> np.ndarray:
     lam = len(a_bar)
     P = limits.observer_polynomial(a_bar, limits.gain_floats(l[:lam], "observer"))
     return np.concatenate([np.asarray(P, float), [float(l[lam])]])
+
+
+def build_discrete_eso(analysis, *, structure: str, m_gains, L, realisation: str,
+                       sample_time: float, form: str):
+    """The exact discrete ESO controller (:mod:`ude_design.design.exact`): per output the
+    state is the predicted estimate ``zp`` of ``(y, ..., y^(lam-1), d)``; ``u`` from the
+    corrected ``zc = zp + Lc (y - zp_1)`` (``current``) or from ``zp`` (``predictive``);
+    ``x_next = Phi zc + Gamma (B0 ua)_i`` or ``Phi zp + Gamma (B0 ua)_i + Lp (y - zp_1)``."""
+    from ..exact import chain_pair_rational
+    b = Builder(analysis, m_gains=m_gains, realisation=realisation)
+    plant = analysis.plant
+    m, lams = b.m, b.lams
+    meas = _syms("y", m)
+    meas_doc = tuple(output_doc(plant, i) for i in range(m))
+    s_list, chans = [], []
+    for i in range(m):
+        n = lams[i] + 1
+        z = [sp.Symbol(f"s{len(s_list) + k}", real=True) for k in range(n)]
+        s_list.extend(z)
+        chans.append(z)
+    w_applied = b.B0 * sp.Matrix(b.ua)
+    used, x_next, init, state_doc, no_corr, d_states = [], [], [], [], {}, []
+    pairs = []
+    for i in range(m):
+        lam = lams[i]
+        n = lam + 1
+        zp = chans[i]
+        e = b.assign(f"e{i}", meas[i] - zp[0])
+        no_corr[meas[i]] = zp[0]
+        if form == "current":
+            zu = [b.assign(f"zc{i}_{k}", zp[k] + L[i][k] * e) for k in range(n)]
+        else:
+            zu = list(zp)
+        used.append(zu)
+        pairs.append(chain_pair_rational([float(v) for v in analysis.ude_form.a_bar[i]],
+                                         sample_time))
+    yhat = [used[i][:lams[i]] for i in range(m)]
+    d_list = [used[i][lams[i]] for i in range(m)]
+    v = [b.outer(i, yhat[i]) for i in range(m)]
+    u = b.ude_form_control(yhat, v, d_list)
+    for i in range(m):
+        lam = lams[i]
+        n = lam + 1
+        Phi, Gam = pairs[i]
+        zp = chans[i]
+        e = sp.Symbol(f"e{i}", real=True)
+        src = used[i]
+        for k in range(n):
+            row = sum((Phi[k, j] * src[j] for j in range(n)), sp.Integer(0)) + Gam[k, 0] * w_applied[i]
+            if form == "predictive":
+                row += L[i][k] * e
+            x_next.append(row)
+        init.append(meas[i])
+        init.extend([sp.Integer(0)] * lam)
+        what = "predicted " if form == "current" else ""
+        for k in range(lam):
+            state_doc.append(output_doc(plant, i, k, f"ESO {what}estimate of "))
+        du = output_unit(plant, i, lam)
+        state_doc.append(f"ESO {what}extended state: estimate of d for {plant.output_names[i]}"
+                         + (f" ({du})" if du else ""))
+        d_states.append(s_list.index(zp[lam]))
+    return b.finish(structure=structure, s=tuple(s_list), meas=meas, meas_doc=meas_doc, u=u,
+                    d_hat=d_list, init=init, state_doc=state_doc, no_correction=no_corr,
+                    x_next=x_next, sample_time=sample_time, d_states=d_states)
 
 
 class ObserverIolEso(Structure):
@@ -118,13 +182,29 @@ class ObserverIolEso(Structure):
         tc = poly_from_poles(target)
         if tc[-1] == 0:
             raise DesignError(f"{where}: a pole at 0 leaves d unobserved (l_(lambda+1) = 0)")
+        if req.discretization == "exact":
+            # the discrete ESO of the form asked for, placed at exp(p T) (design/exact.py)
+            from ..exact import eso_design
+            l, achieved = eso_design([float(v) for v in a_bar], target, req.sample_time,
+                                     req.form, where)
+            return Estimator(L=l, requested=tuple(target), achieved=achieved, defaulted=defaulted,
+                             implemented=True)
         l = eso_gains(a_bar, tc)
         limits.check_placed_poles(target, _float_polynomial(a_bar, l), l, where)
         achieved = eig_sorted(eso_matrix(a_bar, l))
         return Estimator(L=l, requested=tuple(target), achieved=achieved, defaulted=defaulted,
                          implemented=True)
 
-    def build(self, analysis, *, m_gains, L, tau, order, realisation, sample_time):
+    exact_design = True
+
+    def exact_linear_controller(self, design, T):
+        from ..exact import eso_linear_controller
+        return eso_linear_controller(design, T)
+
+    def build(self, analysis, *, m_gains, L, tau, order, realisation, sample_time, form=None):
+        if form is not None:
+            return build_discrete_eso(analysis, structure=self.name, m_gains=m_gains, L=L,
+                                      realisation=realisation, sample_time=sample_time, form=form)
         plant = analysis.plant
         names = plant.output_names
 
@@ -146,6 +226,16 @@ class ObserverIolEso(Structure):
         return {"bandwidth": float(w)}
 
     def eso_equivalent(self, design):
+        if design.discretization == "exact":
+            # a discrete ESO: its gains and the continuous poles it places at exp(p T)
+            out = []
+            for i, lam in enumerate(design.analysis.relative_degree):
+                req = design.observer_requested[i]
+                out.append({"gains": [float(v) for v in design.L[i]],
+                            "poles": [[z.real, z.imag] for z in req],
+                            "bandwidth": float(np.prod([abs(z) for z in req]) ** (1.0 / len(req))),
+                            "kind": f"discrete ESO of order lambda + 1, {design.observer_form} form"})
+            return out
         out = []
         for i, lam in enumerate(design.analysis.relative_degree):
             l = design.L[i]
@@ -165,9 +255,25 @@ class ObserverIolEso(Structure):
         return out
 
     def header_lines(self, design, gains):
+        if design.discretization == "exact":
+            err = "Phi - L C Phi" if design.observer_form == "current" else "Phi - L C"
+            return [f" *   discrete ESO gains L = {gains['L']} ({design.observer_form} form, order "
+                    f"lambda + 1; error dynamics {err} at exp(p T))",
+                    " *   designed on the ZOH model of the chain (exact); the outer feedback "
+                    "places exp(lambda T)"]
         return [f" *   ESO gains l = {gains['L']} (order lambda + 1; the extended state is d_hat)"]
 
     def text_lines(self, design, gains, fmt):
+        if design.discretization == "exact":
+            err = "Phi - L C Phi" if design.observer_form == "current" else "Phi - L C"
+            when = ("corrected with y_k before u_k" if design.observer_form == "current"
+                    else "u_k from the estimate predicted at k-1")
+            return [f"  discrete ESO gains L = {gains['L']}  ({design.observer_form} form: {when}; "
+                    f"{err} at exp(p T), p = {[fmt(p) for p in design.observer_requested]}; "
+                    f"placed, ln z / T: {[fmt(p) for p in design.observer_achieved]})",
+                    "  exact discrete design: ESO and outer feedback placed on the ZOH model of "
+                    "the chain (outer poles at exp(lambda T); m = K - a_bar, the feedback no "
+                    "longer cancels a_bar term by term)"]
         lines = [f"  ESO gains l = {gains['L']}  (poles of A_e - l C_e "
                  f"{[fmt(p) for p in design.observer_achieved]})"]
         for i, eq in enumerate(self.ude_equivalent(design)):

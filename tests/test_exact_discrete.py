@@ -1,0 +1,276 @@
+"""``discretization = "exact"``: the requested poles are where the generated C puts them.
+
+The maps are read out of the compiled double library (as in
+tests/test_c_discretization.py: ``output`` and ``update`` are affine in the state, the
+measurement and the applied input, so differences of calls a unit apart are their
+columns) and the loop is closed with the zero-order-hold model of the nominal chain,
+computed here with SciPy (``d`` exogenous). The characteristic polynomial of that loop
+must be ``prod (z - exp(p T))`` over every requested pole (outer and estimator); the
+coefficients are compared, not the eigenvalues (a k-fold pole splits by eps^(1/k)).
+
+The current-form ESO is also checked against the discrete linear ADRC written here
+from the published equations (Miklosovic, Radke and Gao 2006; Herbst 2013): the
+predictor-corrector observer with Herbst's closed-form gains of the current
+observer, and a discrete state feedback on the ZOH double integrator whose gains
+are solved from the characteristic polynomial (not by Ackermann's formula).
+"""
+from __future__ import annotations
+
+import shutil
+import warnings
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+from ude_design.codegen.clib import load_controller
+from ude_design.codegen.export import generate_library, write_library
+from ude_design.design.linear import operating_measurement, operating_reference
+from ude_design.design.spec import DesignSpec, design
+from ude_design.errors import DesignError
+from ude_design.model.analysis import analyze
+from ude_design.model.plant import make_plant
+
+needs_cc = pytest.mark.skipif(shutil.which("gcc") is None and shutil.which("cc") is None,
+                              reason="host C compiler missing")
+
+
+def double_integrator():
+    return make_plant("di", states=["y", "v"], inputs=["u"], outputs=["y"],
+                      dynamics={"y": "v", "v": "0.75*u"})
+
+
+def spring():
+    # a_bar != 0 with known_linear = "jacobian" (the default)
+    return make_plant("spring", states=["x", "v"], inputs=["F"], outputs=["x"],
+                      dynamics={"x": "v", "v": "(-k*x - k3*x**3 - c*v + F)/M"},
+                      nominal={"M": 2.0, "k": 50.0, "k3": 200.0, "c": 1.0},
+                      operating_point={"x": 0.1, "v": 0.0})
+
+
+def carts():
+    # two outputs of relative degree 2, coupled: per channel after B0^-1
+    return make_plant("carts", states=["p1", "v1", "p2", "v2"], inputs=["f1", "f2"],
+                      outputs=["p1", "p2"],
+                      dynamics={"p1": "v1", "v1": "2*f1 + 0.5*f2 - p1 + 0.5*(p2 - p1) - 0.2*v1",
+                                "p2": "v2", "v2": "f2 - 2*p2 - 0.5*(p2 - p1) - 0.1*v2"})
+
+
+def _design(plant, known_linear="jacobian", **table):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return design(analyze(plant, known_linear=known_linear), DesignSpec(**table))
+
+
+def _chain(d):
+    """The nominal UDE-form chain (d exogenous): ``(A, B, M)`` with ``meas = M x``."""
+    an = d.analysis
+    lams = an.relative_degree
+    n, m = sum(lams), d.plant.m
+    A, B, M = np.zeros((n, n)), np.zeros((n, m)), np.zeros((m, n))
+    off = 0
+    for i, lam in enumerate(lams):
+        for k in range(lam - 1):
+            A[off + k, off + k + 1] = 1.0
+        A[off + lam - 1, off:off + lam] = an.ude_form.a_bar[i]
+        B[off + lam - 1, :] = an.ude_form.b0[i]
+        M[i, off] = 1.0
+        off += lam
+    return A, B, M
+
+
+def _zoh(A, B, T):
+    n, m = B.shape
+    aug = np.zeros((n + m, n + m))
+    aug[:n, :n], aug[:n, n:] = A * T, B * T
+    E = scipy.linalg.expm(aug)
+    return E[:n, :n], E[:n, n:]
+
+
+def _maps(d, tmp_path):
+    """``(Cs, Dm, Ad, Bm, Bu)`` of the double library: ``u = Cs s + Dm meas + ...`` and
+    ``s+ = Ad s + Bm meas + Bu ua + ...``."""
+    lib = tmp_path / "lib"
+    write_library(generate_library(d, "double"), lib)
+    ctl = load_controller(lib)
+    meas = np.array(operating_measurement(d), float)
+    ref = np.array(operating_reference(d), float)
+    ua = np.array([float(v) for v in d.plant.operating_input])
+    assert ctl.init(meas) == 0
+    s0 = ctl.x.copy()
+    ns, nm, nu = len(s0), len(meas), len(ua)
+
+    def out(s, y):
+        ctl.set_x(s)
+        rc, u, _ = ctl.output(y, ref)
+        assert rc == 0
+        return u
+
+    def upd(s, y, a):
+        ctl.set_x(s)
+        assert ctl.update(y, ref, a) == 0
+        return ctl.x.copy()
+
+    u0, x0 = out(s0, meas), upd(s0, meas, ua)
+    Cs = np.column_stack([out(s0 + np.eye(ns)[j], meas) - u0 for j in range(ns)])
+    Dm = np.column_stack([out(s0, meas + np.eye(nm)[j]) - u0 for j in range(nm)])
+    Ad = np.column_stack([upd(s0 + np.eye(ns)[j], meas, ua) - x0 for j in range(ns)])
+    Bm = np.column_stack([upd(s0, meas + np.eye(nm)[j], ua) - x0 for j in range(nm)])
+    Bu = np.column_stack([upd(s0, meas, ua + np.eye(nu)[j]) - x0 for j in range(nu)])
+    return Cs, Dm, Ad, Bm, Bu
+
+
+def _loop_polynomial(d, tmp_path):
+    Cs, Dm, Ad, Bm, Bu = _maps(d, tmp_path)
+    A, B, M = _chain(d)
+    Phi, Gam = _zoh(A, B, d.sample_time)
+    top = np.hstack([Phi + Gam @ Dm @ M, Gam @ Cs])
+    bot = np.hstack([(Bm + Bu @ Dm) @ M, Ad + Bu @ Cs])
+    return np.real(np.poly(np.vstack([top, bot])))
+
+
+def _target(d):
+    poles = [p for ps in d.outer_requested for p in ps] + \
+            [p for ps in d.observer_requested for p in ps]
+    return np.real(np.poly(np.exp(np.array(poles, complex) * d.sample_time)))
+
+
+CASES = {
+    "di-current": (double_integrator, {"known_linear": "none", "outer": {"poles": [-10.0, -10.0]},
+                                       "observer": {"bandwidth": 100.0}}),
+    "di-predictive": (double_integrator, {"outer": {"poles": [-10.0, -10.0]},
+                                          "observer": {"bandwidth": 100.0},
+                                          "observer_form": "predictive"}),
+    "spring-current": (spring, {"outer": {"poles": [-8.0, -10.0]},
+                                "observer": {"poles": [-60.0, [-80.0, 20.0], [-80.0, -20.0]]}}),
+    "carts-current": (carts, {"outer": {"poles": [-6.0, -7.0]}, "observer": {"bandwidth": 60.0}}),
+}
+
+
+@needs_cc
+@pytest.mark.parametrize("T", [0.001, 0.005])
+@pytest.mark.parametrize("case", list(CASES))
+def test_the_sampled_loop_has_the_requested_poles(tmp_path, case, T):
+    plant, table = CASES[case]
+    d = _design(plant(), structure="observer_iol_eso", sample_time=T, discretization="exact",
+                **table)
+    got, want = _loop_polynomial(d, tmp_path), _target(d)
+    assert got.shape == want.shape
+    assert np.max(np.abs(got - want)) < 1e-9 * np.max(np.abs(want)), (got, want)
+    # the emulated continuous design (zoh) of the same poles does not place them: the
+    # comparison can fail
+    z = _design(plant(), structure="observer_iol_eso", sample_time=T, discretization="zoh",
+                **{k: v for k, v in table.items() if k != "observer_form"})
+    assert np.max(np.abs(_loop_polynomial(z, tmp_path / "zoh") - want)) > 1e-6
+
+
+# ------------------------------------------------------------------ the published reference
+def _herbst_current_gains(w_o, T):
+    """Herbst (2013), the current observer of second-order linear ADRC: all three poles
+    at z = beta = exp(-w_o T)."""
+    b = np.exp(-w_o * T)
+    return np.array([1 - b ** 3, 1.5 * (1 - b) ** 2 * (1 + b) / T, (1 - b) ** 3 / T ** 2])
+
+
+def _discrete_feedback(T, pole):
+    """K with det(zI - Phi + Gamma K) = (z - exp(pole T))^2 on the ZOH double integrator
+    (input y''): the polynomial's coefficients are affine in K, solved from three
+    evaluations."""
+    Phi = np.array([[1.0, T], [0.0, 1.0]])
+    Gam = np.array([T * T / 2, T])
+
+    def coeffs(K):
+        return np.real(np.poly(Phi - np.outer(Gam, K)))[1:]
+    c0 = coeffs(np.zeros(2))
+    J = np.column_stack([coeffs(np.eye(2)[j]) - c0 for j in range(2)])
+    want = np.real(np.poly([np.exp(pole * T)] * 2))[1:]
+    return np.linalg.solve(J, want - c0)
+
+
+def _reference_adrc(meas, T, b0=0.75, w_o=100.0, pole=-10.0):
+    """u_k of the discrete current-form linear ADRC on a measurement sequence (setpoint 0)."""
+    Phi = np.array([[1.0, T, T * T / 2], [0.0, 1.0, T], [0.0, 0.0, 1.0]])
+    Gam = np.array([b0 * T * T / 2, b0 * T, 0.0])
+    L = _herbst_current_gains(w_o, T)
+    K = _discrete_feedback(T, pole)
+    zp = np.array([meas[0], 0.0, 0.0])
+    out = []
+    for y in meas:
+        zc = zp + L * (y - zp[0])                  # correct with y_k
+        u = (-K @ zc[:2] - zc[2]) / b0             # u_k from the corrected estimate
+        zp = Phi @ zc + Gam * u                    # predict
+        out.append(u)
+    return np.array(out)
+
+
+@needs_cc
+@pytest.mark.parametrize("T", [0.001, 0.005])
+def test_current_eso_is_the_published_discrete_adrc(tmp_path, T):
+    d = _design(double_integrator(), known_linear="none", structure="observer_iol_eso",
+                sample_time=T, discretization="exact", outer={"poles": [-10.0, -10.0]},
+                observer={"bandwidth": 100.0}, observer_form="current")
+    assert np.allclose(np.array(d.L[0], float), _herbst_current_gains(100.0, T), rtol=1e-12)
+    lib = tmp_path / "lib"
+    write_library(generate_library(d, "double"), lib)
+    ctl = load_controller(lib)
+    rng = np.random.default_rng(7)
+    meas = np.cumsum(rng.normal(0.0, 0.01, 400))
+    ref = np.zeros(3)
+    assert ctl.init(meas[:1]) == 0
+    got = []
+    for y in meas:
+        rc, u, _ = ctl.output([y], ref)
+        assert rc == 0
+        assert ctl.update([y], ref, u) == 0
+        got.append(u[0])
+    want = _reference_adrc(meas, T)
+    assert np.max(np.abs(np.array(got) - want)) <= 1e-9 * np.max(np.abs(want))
+    # the predictive form (u from an estimate that has not seen y_k) differs
+    p = _design(double_integrator(), structure="observer_iol_eso", sample_time=T,
+                discretization="exact", outer={"poles": [-10.0, -10.0]},
+                observer={"bandwidth": 100.0}, observer_form="predictive")
+    write_library(generate_library(p, "double"), tmp_path / "pred")
+    cp = load_controller(tmp_path / "pred")
+    cp.init(meas[:1])
+    other = []
+    for y in meas:
+        _, u, _ = cp.output([y], ref)
+        cp.update([y], ref, u)
+        other.append(u[0])
+    assert np.max(np.abs(np.array(other) - want)) > 1e-3 * np.max(np.abs(want))
+
+
+def test_estimator_poles_are_exactly_at_exp_minus_w_T():
+    """The known figure: omega_o = 100, all three at exp(-0.1) (1 ms) and exp(-0.5) (5 ms)."""
+    for T, beta in ((0.001, np.exp(-0.1)), (0.005, np.exp(-0.5))):
+        d = _design(double_integrator(), structure="observer_iol_eso", sample_time=T,
+                    discretization="exact", outer={"poles": [-10.0, -10.0]},
+                    observer={"bandwidth": 100.0})
+        Phi = np.array([[1.0, T, T * T / 2], [0.0, 1.0, T], [0.0, 0.0, 1.0]])
+        L = np.array(d.L[0], float)
+        M = Phi - np.outer(L, Phi[0])
+        assert np.allclose(np.real(np.poly(M)), np.poly([beta] * 3), rtol=0, atol=1e-12)
+
+
+# ------------------------------------------------------------------ refusals
+def test_exact_refusals():
+    with pytest.raises(DesignError, match="iol_tdc"):
+        _design(double_integrator(), structure="iol_tdc", discretization="exact")
+    with pytest.raises(DesignError, match="observer_form applies to the observer structures"):
+        _design(double_integrator(), structure="iol_udem", observer_form="current")
+    with pytest.raises(DesignError, match="needs discretization = \"exact\""):
+        _design(double_integrator(), structure="observer_iol_eso", observer_form="current",
+                discretization="zoh")
+    with pytest.raises(DesignError, match="observer_form 'late' is not one of current, predictive"):
+        _design(double_integrator(), structure="observer_iol_eso", observer_form="late",
+                discretization="exact")
+
+
+def test_aliasing_sample_time_is_refused():
+    """A plant mode with omega T = pi: the sampled pair (Phi, C) is not observable."""
+    osc = make_plant("osc", states=["y", "v"], inputs=["u"], outputs=["y"],
+                     dynamics={"y": "v", "v": "-400*y + u"})
+    with pytest.raises(DesignError, match="alias"):
+        _design(osc, structure="observer_iol_eso", discretization="exact",
+                sample_time=float(np.pi / 20.0), outer={"poles": [-2.0, -2.0]},
+                observer={"bandwidth": 10.0})

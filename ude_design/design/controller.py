@@ -43,7 +43,7 @@ STRUCTURES = structures.names()
 
 def build_controller(analysis, structure: str, *, m_gains, L, tau, order,
                      realisation: str = "applied_input", sample_time: float | None = None,
-                     form: str | None = None) -> ControllerModel:
+                     discrete: dict | None = None) -> ControllerModel:
     """The controller of ``structure`` with the given per-channel gains (exact).
 
     Parameters
@@ -58,9 +58,10 @@ def build_controller(analysis, structure: str, *, m_gains, L, tau, order,
     realisation : {"applied_input", "paper"}
     sample_time : float, optional
         Needed by discrete-native structures (``iol_tdc``) and exact designs.
-    form : {"current", "predictive"}, optional
-        An exact discrete design of this observer form (:mod:`ude_design.design.exact`);
-        None: the continuous controller.
+    discrete : dict, optional
+        ``{"form": "current" | "predictive" | None}``: the exact discrete design
+        (:mod:`ude_design.design.exact`) of that observer form (None without an
+        observer); None: the continuous controller.
 
     Returns
     -------
@@ -77,10 +78,10 @@ def build_controller(analysis, structure: str, *, m_gains, L, tau, order,
         raise DesignError(f"ude realisation {realisation!r} is not one of {', '.join(REALISATIONS)}")
     if st.discrete_native and sample_time is None:
         raise DesignError(f"{structure} is defined in discrete time and needs the sample time")
-    if form is not None:
+    if discrete is not None:
         if sample_time is None:
             raise DesignError(f"an exact design of {structure} needs the sample time")
         return st.build(analysis, m_gains=m_gains, L=L, tau=tau, order=order,
-                        realisation=realisation, sample_time=sample_time, form=form)
+                        realisation=realisation, sample_time=sample_time, discrete=discrete)
     return st.build(analysis, m_gains=m_gains, L=L, tau=tau, order=order, realisation=realisation,
                     sample_time=sample_time)

@@ -3,49 +3,68 @@
 The controller is designed on the sampled model instead of being a continuous
 design emulated. Per output ``i`` (after ``B0^-1``: the input of channel ``i`` is
 ``w_i = (B0 u)_i``, held over the sample like ``u``) the UDE-form chain the
-structure runs on, with its extended state ``d`` (held over the sample too)::
+structure runs on, extended by ``k`` disturbance states ``delta = (d, d', ...,
+d^(k-1))`` (``k = 1`` for the ESO, the UDE filter's order otherwise)::
 
-    z = (y_i, y_i', ..., y_i^(lam-1), d_i),   z' = A z + e_lam w_i,   y_i = C z
-    A = [[companion(a_bar_i), e_lam], [0, 0]]
+    z = (y_i, ..., y_i^(lam-1), delta),   z' = A z + e_lam w_i,   y_i = C z
+    A = [[companion(a_bar_i), e_lam e_1^T], [0, N_k]]      (N_k: the k-chain)
 
 (``known_linear = "none"``: the integrator chain). Its zero-order-hold pair is
 ``Phi = e^(A T)``, ``Gamma = int_0^T e^(A t) dt e_lam``, computed with mpmath (one
-``expm`` of the augmented matrix, 40 digits or more, rounded to 25 significant
-digits), so the C text does not depend on the machine's linear algebra.
+``expm`` of the augmented matrix, 40 digits or more) and rounded to 25
+significant digits for the C, so the C text does not depend on the machine's
+linear algebra.
 
-Outer loop: a discrete state feedback ``K`` on the ``lam``-state block
-``(Phi_p, Gamma_p)`` of the same pair, by Ackermann's formula (which places
-repeated poles, where ``scipy.signal.place_poles`` refuses multiplicities
-beyond the input rank), so that ``Phi_p - Gamma_p K`` has its eigenvalues at
-``exp(lambda_j T)``. The law is ``w = r^(lam) - a_bar r_vec + K (r_vec - y_hat) -
-d_hat``; it is written as eq. 6's ``v = r^(lam) + m (r_vec - y_hat)`` with
-``w = v - a_bar y_hat - d_hat``, that is ``m = K - a_bar`` (the discrete feedback
-no longer cancels ``a_bar`` term by term and then places a companion matrix: the
-two are one gain). The feedforward keeps a constant setpoint an equilibrium of
-the sampled model: ``(Phi_p - I) r + Gamma_p w_ff = M (A_p r + e_lam w_ff)`` with
-``M = int_0^T e^(A_p t) dt`` invertible, the continuous condition.
+Outer loop: a discrete state feedback ``K`` on the ``lam``-state block ``(Phi_p,
+Gamma_p)`` of that pair, by Ackermann's formula (which places repeated poles,
+where ``scipy.signal.place_poles`` refuses multiplicities beyond the input rank),
+so that ``Phi_p - Gamma_p K`` has its eigenvalues at ``exp(lambda_j T)``. The law
+is ``w = r^(lam) - a_bar r_vec + K (r_vec - y_hat) - d_hat``, written as eq. 6's ``v
+= r^(lam) + m (r_vec - y_hat)`` with ``w = v - a_bar y_hat - d_hat``: ``m = K -
+a_bar``. The discrete feedback no longer cancels ``a_bar`` term by term and then
+places a companion matrix; the two are one gain. The feedforward keeps a constant
+setpoint an equilibrium of the sampled model: ``(Phi_p - I) r + Gamma_p w_ff = M
+(A_p r + e_lam w_ff)`` with ``M = int_0^T e^(A_p t) dt`` invertible, the continuous
+condition.
 
-Estimator (observer forms, Miklosovic, Radke and Gao 2006; Herbst 2013):
+Estimators, all placed at ``exp(p T)`` for the requested continuous poles ``p``:
 
-``predictive``
-    ``zp_(k+1) = Phi zp_k + Gamma w_k + Lp (y_k - C zp_k)``; ``u_k`` from ``zp_k``.
-    Error dynamics ``Phi - Lp C``; ``Lp`` by duality, Ackermann on ``(Phi^T, C^T)``.
-``current``
-    The state is the prediction ``zp_k``; ``output(meas_k)`` corrects it,
-    ``zc_k = zp_k + Lc (y_k - C zp_k)``, and computes ``u_k`` from ``zc_k`` (no
-    built-in latency); ``update(u_applied)`` predicts ``zp_(k+1) = Phi zc_k + Gamma
-    w_k``. Error dynamics ``Phi - Lc C Phi``; ``Lc`` by Ackermann on ``(Phi^T, (C
-    Phi)^T)``.
+ESO (``observer_iol_eso``; ``observer_iol_udem`` with ``implemented_poles``)
+    The observer forms of Miklosovic, Radke and Gao (2006) and Herbst (2013).
+    ``predictive``: ``zp_(k+1) = Phi zp_k + Gamma w_k + Lp (y_k - C zp_k)``, ``u_k``
+    from ``zp_k``; error dynamics ``Phi - Lp C``, ``Lp`` by duality (Ackermann on
+    ``(Phi^T, C^T)``). ``current``: the state is the prediction ``zp_k``;
+    ``output(meas_k)`` corrects it, ``zc_k = zp_k + Lc (y_k - C zp_k)``, and computes
+    ``u_k`` from ``zc_k`` (no built-in latency); ``update(u_applied)`` predicts
+    ``zp_(k+1) = Phi zc_k + Gamma w_k``. Error dynamics ``Phi - Lc C Phi``; ``Lc`` by
+    Ackermann on ``(Phi^T, (C Phi)^T)``.
+Observer and UDE (``observer_iol_udem``, the paper's meaning of the poles)
+    The observer gain ``Lx`` of the ``lam`` derivatives alone places ``Phi_p - Lx C``
+    (``Phi_p - Lx C Phi_p`` in the current form) at ``exp(p T)``; the UDE runs on the
+    observer's estimates: ``delta_hat_(k+1) = Phi_dd delta_hat_k + g (y_hat_(k+1),lam -
+    prediction)``, whose filter ``Phi_dd - g c`` (``c`` the row of ``Phi`` that
+    carries ``delta`` into ``y^(lam-1)``) has its ``k`` poles at ``exp(-T/tau)``. With
+    the estimates in place of the measured derivatives the innovation is ``Lx_lam
+    e_k``, so the implemented estimator is the ESO of order ``lam + k`` with the gain
+    ``(Lx, g Lx_lam)``, and its poles are not the product of the two sets (as in
+    continuous time, docs/design.md): the fragility check and its remedy apply.
+Measured UDE (``iol_udem``, ``iol_ude``: the filter only)
+    The derivatives are measured: a reduced-order observer of ``delta``,
+    ``delta_hat_k = Phi_dd delta_hat_(k-1) + g (y^(lam-1)_k - (Phi_p ybar_(k-1) +
+    Gamma_p w_(k-1))_lam - c delta_hat_(k-1))`` with ``Phi_dd - g c`` at
+    ``exp(-T/tau)`` (``k``-fold). It is stored as ``sigma_k = delta_hat_k - g
+    y^(lam-1)_k`` (``k`` states per output, as the continuous filter), so ``d_hat_k``
+    uses the measurement of the same sample. For ``iol_ude`` the chain is the
+    inverted model's (``a_bar = 0``) and ``w = a(x_k) + B(x_k) u``.
 
-Both are placed at ``exp(p_j T)`` for the requested continuous poles ``p_j``. The
-sampled pair is not observable (nor the input pair controllable) when two modes
+The sampled pair is not observable (nor the input pair controllable) when two modes
 of the chain alias, ``(s_1 - s_2) T = 2 pi j k`` with ``k != 0`` (a plant mode with
 ``omega T = k pi``, or one at ``2 pi k / T`` beside the extended state's 0): such a
 design is refused with that reason.
 
-Everything here is computed for any ``T``: :func:`eso_linear_controller` builds
-the linear controller at another sample time (a redesign), for the largest
-stable sample time and the recommended one.
+Everything here is computed for any ``T``: the structures' ``exact_linear_controller``
+builds the linear controller at another sample time (a redesign, on a double
+precision pair), for the largest stable sample time and the recommended one.
 """
 
 from __future__ import annotations
@@ -58,42 +77,47 @@ import sympy as sp
 
 from ..errors import DesignError
 
-__all__ = ["FORMS", "zoh_chain", "ackermann", "outer_feedback", "observer_gain", "chain_design",
-           "eso_linear_controller", "to_rational"]
+__all__ = ["FORMS", "zoh_chain", "ackermann", "channel_design", "to_rational", "outer_design",
+           "eso_design", "observer_ude_design", "implemented_design", "measured_gain",
+           "eso_linear_controller", "measured_linear_controller", "build_discrete_eso",
+           "discrete_measured_ude", "chain_pair_rational", "s_plane_of"]
 
 #: ``[design].observer_form`` values.
 FORMS = ("current", "predictive")
 
 
-def _dps(T: float, n: int) -> int:
-    """Working digits: 40, plus what the chain's controllability matrix loses at small
-    ``T`` (its columns scale as ``T^k``)."""
-    return 40 + int(n * max(0.0, -math.log10(float(T))))
+def _dps(T: float, n: int, base: int = 40) -> int:
+    """Working digits: ``base``, plus what the chain's controllability matrix loses at
+    small ``T`` (its columns scale as ``T^k``)."""
+    return base + int(n * max(0.0, -math.log10(float(T))))
 
 
 def _mpf(v):
     return mpmath.mpf(repr(float(v)))
 
 
-def _chain_matrix(a_bar, extended: bool) -> tuple:
+def _chain_matrix(a_bar, ext: int) -> tuple:
+    """``(A, B)`` of the chain with ``ext`` disturbance states (module docstring)."""
     lam = len(a_bar)
-    n = lam + (1 if extended else 0)
+    n = lam + ext
     A = mpmath.zeros(n, n)
     for k in range(lam - 1):
         A[k, k + 1] = 1
     for k in range(lam):
         A[lam - 1, k] = _mpf(a_bar[k])
-    if extended:
+    if ext:
         A[lam - 1, lam] = 1
+    for j in range(ext - 1):
+        A[lam + j, lam + j + 1] = 1
     B = mpmath.zeros(n, 1)
     B[lam - 1, 0] = 1
     return A, B
 
 
-def zoh_chain(a_bar, T: float, *, extended: bool):
+def zoh_chain(a_bar, T: float, ext: int = 1):
     """``(Phi, Gamma)`` of the chain (module docstring) as mpmath matrices, at the working
     precision of the caller's ``mpmath.workdps``."""
-    A, B = _chain_matrix(a_bar, extended)
+    A, B = _chain_matrix(a_bar, ext)
     n = A.rows
     Tm = _mpf(T)
     aug = mpmath.zeros(n + 1, n + 1)
@@ -107,7 +131,19 @@ def zoh_chain(a_bar, T: float, *, extended: bool):
     return Phi, Gam
 
 
-def _check_aliasing(a_bar, T: float, extended: bool, where: str, what: str) -> None:
+def _pair_float(a_bar, T: float, ext: int) -> tuple:
+    """:func:`zoh_chain` in double precision (the stability scans)."""
+    from .discretize import expm_small
+    A, B = _chain_matrix(a_bar, ext)
+    n = A.rows
+    aug = np.zeros((n + 1, n + 1))
+    aug[:n, :n] = np.array(A.tolist(), float) * T
+    aug[:n, n] = np.array(B.tolist(), float).reshape(n) * T
+    E = expm_small(aug)
+    return mpmath.matrix(E[:n, :n].tolist()), mpmath.matrix(E[:n, n].reshape(n, 1).tolist())
+
+
+def _check_aliasing(a_bar, T: float, where: str, what: str) -> None:
     """Refuse a sample time at which two modes of the chain alias (module docstring)."""
     lam = len(a_bar)
     Ap = np.zeros((lam, lam))
@@ -122,10 +158,9 @@ def _check_aliasing(a_bar, T: float, extended: bool, where: str, what: str) -> N
             if k != 0 and abs(d - 2j * math.pi * k) < 1e-6:
                 fa, fb = (f"{complex(z).real:.6g}{complex(z).imag:+.6g}j" for z in (modes[a], modes[b]))
                 raise DesignError(
-                    f"{where}: at T = {T:g} s the sampled {what} is not "
-                    f"{'observable' if extended else 'controllable'}: the modes {fa} and {fb} "
-                    f"alias ((s1 - s2) T = 2 pi j {k}, a mode with omega T = k pi); choose "
-                    "another sample time")
+                    f"{where}: at T = {T:g} s the sampled {what} is not observable (nor the "
+                    f"input controllable): the modes {fa} and {fb} alias ((s1 - s2) T = 2 pi j "
+                    f"{k}, a mode with omega T = k pi); choose another sample time")
 
 
 def _poly_z(poles, T: float):
@@ -139,22 +174,99 @@ def _poly_z(poles, T: float):
 
 
 def ackermann(Phi, Gam, coeffs):
-    """``K`` (a 1 x n mpmath row) with ``det(zI - Phi + Gam K) = coeffs`` (monic, highest
-    first): ``K = e_n^T W^-1 p(Phi)``, ``W = [Gam, Phi Gam, ..., Phi^(n-1) Gam]``."""
+    """``K`` (a list of n mpmath numbers) with ``det(zI - Phi + Gam K) = coeffs`` (monic,
+    highest first): ``K = e_n^T W^-1 p(Phi)``, ``W = [Gam, Phi Gam, ..., Phi^(n-1) Gam]``."""
     n = Phi.rows
     cols, v = [], Gam
     for _ in range(n):
         cols.append(v)
         v = Phi * v
     W = mpmath.matrix([[cols[j][i, 0] for j in range(n)] for i in range(n)])
-    # Horner: p(Phi) = (((Phi + c1) Phi + c2) Phi + ...) + c_n
-    P = mpmath.eye(n) * coeffs[0]
+    P = mpmath.eye(n) * coeffs[0]           # Horner: p(Phi)
     for c in coeffs[1:]:
         P = P * Phi + mpmath.eye(n) * c
     en = mpmath.zeros(n, 1)
     en[n - 1, 0] = 1
-    x = mpmath.lu_solve(W.T, en)          # x^T = e_n^T W^-1
-    return x.T * P
+    x = mpmath.lu_solve(W.T, en)            # x^T = e_n^T W^-1
+    K = x.T * P
+    return [K[0, j] for j in range(n)]
+
+
+def _block(M, r0, r1, c0, c1):
+    return mpmath.matrix([[M[i, j] for j in range(c0, c1)] for i in range(r0, r1)])
+
+
+def _col(values):
+    return mpmath.matrix([[v] for v in values])
+
+
+def _observer(Phi, poles, T: float, form: str) -> list:
+    """The gain placing ``Phi - L C`` (predictive) or ``Phi - L C Phi`` (current), ``C =
+    e_1^T``, at ``exp(poles T)``: Ackermann on the dual pair."""
+    n = Phi.rows
+    C = mpmath.zeros(1, n)
+    C[0, 0] = 1
+    Cv = C * Phi if form == "current" else C
+    return ackermann(Phi.T, Cv.T, _poly_z(poles, T))
+
+
+def _filter_gain(Phi, lam: int, k: int, tau: float, T: float) -> tuple:
+    """``(g, c)``: ``Phi_dd - g c`` at ``exp(-T/tau)`` (``k``-fold), ``c`` the row of ``Phi``
+    carrying ``delta`` into ``y^(lam-1)``."""
+    Pdd = _block(Phi, lam, lam + k, lam, lam + k)
+    c = _block(Phi, lam - 1, lam, lam, lam + k)
+    g = ackermann(Pdd.T, c.T, _poly_z([-1.0 / float(tau)] * k, T))
+    return g, [c[0, j] for j in range(k)]
+
+
+def channel_design(a_bar, T: float, *, outer=None, kind: str = "outer", form: str = "current",
+                   observer=None, tau=None, order: int = 1, numeric: bool = False,
+                   where: str = "[design]") -> dict:
+    """The exact discrete design of one output channel, as mpmath numbers.
+
+    ``kind``: ``"outer"`` (``K`` only), ``"eso"`` (ESO gain ``L`` for ``observer``'s
+    ``lam + 1`` poles), ``"implemented"`` (the same, and the implied ``tau``),
+    ``"observer_ude"`` (``L = (Lx, g Lx_lam)`` of order ``lam + order``) or
+    ``"measured"`` (the filter gain ``g``). ``numeric``: the pair in double precision
+    (the scans over ``T``), else with mpmath.
+
+    Returns
+    -------
+    dict
+        ``K``, ``m`` (``K - a_bar``; None without ``outer``), ``L``, ``g``, ``c``, ``tau``
+        (where they apply), ``Phi``, ``Gamma``, ``ext``.
+    """
+    lam = len(a_bar)
+    ext = {"outer": 0, "eso": 1, "implemented": 1}.get(kind, int(order))
+    _check_aliasing(a_bar, T, where, "pair of the chain")
+    with mpmath.workdps(_dps(T, lam + ext, 20 if numeric else 40)):
+        Phi, Gam = (_pair_float if numeric else zoh_chain)(a_bar, T, ext)
+        out = {"Phi": Phi, "Gamma": Gam, "ext": ext, "K": None, "m": None}
+        if outer is not None:
+            K = ackermann(_block(Phi, 0, lam, 0, lam), _block(Gam, 0, lam, 0, 1),
+                          _poly_z(outer, T))
+            out["K"] = K
+            out["m"] = [K[j] - _mpf(a_bar[j]) for j in range(lam)]
+        if kind in ("eso", "implemented"):
+            out["L"] = _observer(Phi, observer, T, form)
+            if kind == "implemented":
+                L = out["L"]
+                c = Phi[lam - 1, lam]
+                beta = 1 - L[lam] / L[lam - 1] * c if L[lam - 1] != 0 else mpmath.mpf(-1)
+                if not 0 < beta < 1:
+                    raise DesignError(
+                        f"{where}.implemented_poles: at T = {T:g} s the placed estimator has no "
+                        f"UDE filter pole inside (0, 1) (exp(-T/tau) = {float(beta):.4g}): no tau "
+                        "realises it; choose other poles or the ESO (observer_iol_eso)")
+                out["tau"] = -_mpf(T) / mpmath.log(beta)
+        elif kind == "observer_ude":
+            Lx = _observer(_block(Phi, 0, lam, 0, lam), observer, T, form)
+            g, c = _filter_gain(Phi, lam, ext, tau, T)
+            out.update(L=Lx + [gj * Lx[lam - 1] for gj in g], g=g, c=c)
+        elif kind == "measured":
+            g, c = _filter_gain(Phi, lam, ext, tau, T)
+            out.update(g=g, c=c)
+        return out
 
 
 def to_rational(v) -> sp.Rational:
@@ -162,117 +274,17 @@ def to_rational(v) -> sp.Rational:
     return sp.Rational(mpmath.nstr(v, 25))
 
 
-def outer_feedback(a_bar, poles, T: float, where: str) -> list:
-    """``K`` (``lam`` mpmath numbers) placing ``Phi_p - Gamma_p K`` at ``exp(poles T)``."""
-    lam = len(a_bar)
-    _check_aliasing(a_bar, T, False, where, "input pair (Phi_p, Gamma_p)")
-    Phi, Gam = zoh_chain(a_bar, T, extended=False)
-    K = ackermann(Phi, Gam, _poly_z(poles, T))
-    return [K[0, j] for j in range(lam)]
-
-
-def observer_gain(a_bar, poles, T: float, form: str, where: str):
-    """The ESO gain (``lam + 1`` mpmath numbers) of ``form`` placing the error dynamics
-    (``Phi - Lp C`` or ``Phi - Lc C Phi``) at ``exp(poles T)``; and ``(Phi, Gamma)``."""
-    lam = len(a_bar)
-    n = lam + 1
-    _check_aliasing(a_bar, T, True, where, "pair (Phi, C) of the chain with its extended state")
-    Phi, Gam = zoh_chain(a_bar, T, extended=True)
-    C = mpmath.zeros(1, n)
-    C[0, 0] = 1
-    Cv = C * Phi if form == "current" else C
-    K = ackermann(Phi.T, Cv.T, _poly_z(poles, T))
-    return [K[0, j] for j in range(n)], Phi, Gam
-
-
-def chain_design(a_bar, outer_poles, observer_poles, T: float, form: str, *, where_outer: str,
-                 where_observer: str) -> dict:
-    """The exact discrete design of one output channel, as mpmath numbers.
-
-    Returns
-    -------
-    dict
-        ``K`` (outer feedback), ``m`` (``K - a_bar``, eq. 6's gains), ``L`` (the ESO gain of
-        ``form``; None without ``observer_poles``), ``Phi``, ``Gamma`` (of the extended
-        chain; None without ``observer_poles``).
-    """
-    with mpmath.workdps(_dps(T, len(a_bar) + 1)):
-        K = outer_feedback(a_bar, outer_poles, T, where_outer)
-        out = {"K": K, "m": [K[j] - _mpf(a_bar[j]) for j in range(len(a_bar))],
-               "L": None, "Phi": None, "Gamma": None}
-        if observer_poles is not None:
-            L, Phi, Gam = observer_gain(a_bar, observer_poles, T, form, where_observer)
-            out.update(L=L, Phi=Phi, Gamma=Gam)
-        return out
-
-
-def eso_linear_controller(design, T: float):
-    """The linear controller of an exact ``observer_iol_eso`` design redesigned at sample
-    time ``T`` (the same requested poles, form and realisation; double precision,
-    :func:`chain_design_float`), in the pseudo-continuous
-    form ``s' = (x_next - s)/T`` the stability tools read (forward Euler at ``T`` gives
-    the map back). The controller is linear, so this is it exactly.
-
-    Returns
-    -------
-    LinearController
-    """
-    from .linear import LinearController
-    an = design.analysis
-    lams = an.relative_degree
-    m = design.plant.m
-    form = design.observer_form
-    B0 = np.array(an.ude_form.b0, float)
-    Binv = np.linalg.inv(B0)
-    ns = sum(lam + 1 for lam in lams)
-    nr = sum(lam + 1 for lam in lams)
-    Ad, Bmd, Bud = np.zeros((ns, ns)), np.zeros((ns, m)), np.zeros((ns, m))
-    # w = G_s s + G_m meas + G_r ref (u = B0^-1 w)
-    Gs, Gm, Gr = np.zeros((m, ns)), np.zeros((m, m)), np.zeros((m, nr))
-    so = ro = 0
-    for i, lam in enumerate(lams):
-        n = lam + 1
-        a = [float(v) for v in an.ude_form.a_bar[i]]
-        _check_aliasing(a, T, True, "[design].observer", "pair (Phi, C)")
-        ch = chain_design_float(a, design.outer_requested[i], design.observer_requested[i], T, form)
-        Phi, Gam, L, K = ch["Phi"], ch["Gamma"], ch["L"], ch["K"]
-        C = np.zeros(n)
-        C[0] = 1.0
-        # the estimate the law uses: z_use = Es s + Em y
-        if form == "current":
-            Es, Em = np.eye(n) - np.outer(L, C), L
-            Ad_i, Bm_i = Phi @ Es, Phi @ Em
-        else:
-            Es, Em = np.eye(n), np.zeros(n)
-            Ad_i, Bm_i = Phi - np.outer(L, C), L
-        sl = slice(so, so + n)
-        Ad[sl, sl] = Ad_i
-        Bmd[sl, i] = Bm_i
-        Bud[sl, :] = np.outer(Gam, B0[i, :])
-        # w_i = r^(lam) - a_bar r_vec + K (r_vec - y_hat) - d_hat
-        row = np.concatenate([-K, [-1.0]])
-        Gs[i, sl] = row @ Es
-        Gm[i, i] = row @ Em
-        Gr[i, ro:ro + lam] = K - np.array(a)
-        Gr[i, ro + lam] = 1.0
-        so, ro = so + n, ro + lam + 1
-    C, Dm, Dr = Binv @ Gs, Binv @ Gm, Binv @ Gr
-    Brd = np.zeros((ns, nr))
-    if design.realisation == "paper":
-        # the estimator driven by the computed u
-        Ad, Bmd, Brd = Ad + Bud @ C, Bmd + Bud @ Dm, Bud @ Dr
-        Bud = np.zeros_like(Bud)
-    return LinearController(A=(Ad - np.eye(ns)) / T, Bm=Bmd / T, Br=Brd / T, Bu=Bud / T,
-                            C=C, Dm=Dm, Dr=Dr)
-
-
-def chain_pair_rational(a_bar, T: float) -> tuple:
-    """``(Phi, Gamma)`` of the extended chain as sympy rationals (25 significant digits)."""
-    with mpmath.workdps(_dps(T, len(a_bar) + 1)):
-        Phi, Gam = zoh_chain(a_bar, T, extended=True)
+def chain_pair_rational(a_bar, T: float, ext: int = 1) -> tuple:
+    """``(Phi, Gamma)`` of the chain as sympy rationals (25 significant digits)."""
+    with mpmath.workdps(_dps(T, len(a_bar) + ext)):
+        Phi, Gam = zoh_chain(a_bar, T, ext)
         n = Phi.rows
         return (sp.Matrix(n, n, lambda i, j: to_rational(Phi[i, j])),
                 sp.Matrix(n, 1, lambda i, j: to_rational(Gam[i, 0])))
+
+
+def _floats(M) -> np.ndarray:
+    return np.array(M.tolist(), float)
 
 
 def s_plane_of(M: np.ndarray, T: float) -> tuple:
@@ -297,77 +309,249 @@ def check_double(requested, M: np.ndarray, T: float, gains, where: str) -> tuple
 
 def outer_design(a_bar, poles, T: float, where: str) -> tuple:
     """Eq. 6's gains ``m = K - a_bar`` (rationals) of the exact outer loop, and the placed
-    poles mapped back (double, for the conditioning check and ``outer_achieved``)."""
-    with mpmath.workdps(_dps(T, len(a_bar) + 1)):
-        ch = chain_design(a_bar, poles, None, T, "current", where_outer=where, where_observer=where)
-        m = tuple(to_rational(v) for v in ch["m"])
-        Phi, Gam = zoh_chain(a_bar, T, extended=False)
-        Pf = np.array(Phi.tolist(), float)
-        Gf = np.array(Gam.tolist(), float).reshape(-1)
+    poles mapped back (double: the conditioning check and ``outer_achieved``)."""
+    ch = channel_design(a_bar, T, outer=poles, where=where)
+    m = tuple(to_rational(v) for v in ch["m"])
+    Pf, Gf = _floats(ch["Phi"]), _floats(ch["Gamma"]).reshape(-1)
     K = np.array([float(v) for v in m]) + np.array([float(v) for v in a_bar])
     placed = check_double(poles, Pf - np.outer(Gf, K), T, m, where)
     return m, placed
 
 
+def _error_matrix(Phi: np.ndarray, L: np.ndarray, form: str) -> np.ndarray:
+    C = np.zeros(Phi.shape[0])
+    C[0] = 1.0
+    return Phi - np.outer(L, C @ Phi) if form == "current" else Phi - np.outer(L, C)
+
+
 def eso_design(a_bar, poles, T: float, form: str, where: str) -> tuple:
     """The ESO gain of ``form`` (rationals) and its placed poles mapped back (double)."""
-    n = len(a_bar) + 1
-    with mpmath.workdps(_dps(T, n)):
-        L, Phi, _ = observer_gain(a_bar, poles, T, form, where)
-        Lq = tuple(to_rational(v) for v in L)
-        Pf = np.array(Phi.tolist(), float)
-    Lf = np.array([float(v) for v in Lq])
-    C = np.zeros(n)
-    C[0] = 1.0
-    M = Pf - np.outer(Lf, C @ Pf) if form == "current" else Pf - np.outer(Lf, C)
-    return Lq, check_double(poles, M, T, Lq, where)
+    ch = channel_design(a_bar, T, kind="eso", observer=poles, form=form, where=where)
+    L = tuple(to_rational(v) for v in ch["L"])
+    M = _error_matrix(_floats(ch["Phi"]), np.array([float(v) for v in L]), form)
+    return L, check_double(poles, M, T, L, where)
 
 
-# ------------------------------------------------------------ double precision, for scans
-def _pair_float(a_bar, T: float, extended: bool) -> tuple:
-    from .discretize import expm_small
+def implemented_design(a_bar, poles, T: float, form: str, where: str) -> tuple:
+    """``observer_iol_udem``'s ``implemented_poles``: the ESO gain (rationals), the implied
+    ``tau`` and the placed poles mapped back."""
+    ch = channel_design(a_bar, T, kind="implemented", observer=poles, form=form, where=where)
+    L = tuple(to_rational(v) for v in ch["L"])
+    M = _error_matrix(_floats(ch["Phi"]), np.array([float(v) for v in L]), form)
+    return L, float(ch["tau"]), check_double(poles, M, T, L, where)
+
+
+def observer_ude_design(a_bar, poles, tau: float, order: int, T: float, form: str,
+                        where: str) -> tuple:
+    """``observer_iol_udem`` in the paper's meaning: the gain ``(Lx, g Lx_lam)`` of order
+    ``lam + order`` (rationals), and the observer's poles mapped back (``Phi_p - Lx C``
+    or ``Phi_p - Lx C Phi_p``, double)."""
     lam = len(a_bar)
-    n = lam + (1 if extended else 0)
-    aug = np.zeros((n + 1, n + 1))
-    for k in range(lam - 1):
-        aug[k, k + 1] = T
-    aug[lam - 1, :lam] = np.array([float(v) for v in a_bar]) * T
-    if extended:
-        aug[lam - 1, lam] = T
-    aug[lam - 1, n] = T
-    E = expm_small(aug)
-    return E[:n, :n], E[:n, n]
+    ch = channel_design(a_bar, T, kind="observer_ude", observer=poles, tau=tau, order=order,
+                        form=form, where=where)
+    L = tuple(to_rational(v) for v in ch["L"])
+    Pxx = _floats(ch["Phi"])[:lam, :lam]
+    M = _error_matrix(Pxx, np.array([float(v) for v in L[:lam]]), form)
+    return L, check_double(poles, M, T, L[:lam], where)
 
 
-def _ackermann_float(Phi, Gam, zpoles) -> np.ndarray:
-    """Ackermann in double with ``p(Phi)`` as the product ``prod (Phi - z_j I)`` (no
-    cancellation in the monomial coefficients when the poles crowd near 1)."""
-    n = Phi.shape[0]
-    P = np.eye(n, dtype=complex)
-    for z in zpoles:
-        P = P @ (Phi - z * np.eye(n))
-    W = np.column_stack([np.linalg.matrix_power(Phi, k) @ Gam for k in range(n)])
-    x = np.linalg.solve(W.T, np.eye(n)[:, -1])
-    return np.real(x @ P)
+def measured_gain(a_bar, tau: float, order: int, T: float, where: str) -> tuple:
+    """The measured UDE's filter gain ``g`` (rationals) and the pair's rational parts
+    ``(Phi, Gamma, g, c)`` the controller uses (module docstring)."""
+    ch = channel_design(a_bar, T, kind="measured", tau=tau, order=order, where=where)
+    n = len(a_bar) + order
+    return (sp.Matrix(n, n, lambda i, j: to_rational(ch["Phi"][i, j])),
+            sp.Matrix(n, 1, lambda i, j: to_rational(ch["Gamma"][i, 0])),
+            tuple(to_rational(v) for v in ch["g"]), tuple(to_rational(v) for v in ch["c"]))
 
 
-def chain_design_float(a_bar, outer_poles, observer_poles, T: float, form: str) -> dict:
-    """:func:`chain_design` in double precision, in the coordinates ``T^k y^(k)`` (the
-    chain's sampled pair is well conditioned there at any ``T``); for the scans over ``T``."""
-    lam = len(a_bar)
-    out = {}
-    Dp = T ** np.arange(lam, dtype=float)
-    Phi, Gam = _pair_float(a_bar, T, False)
-    Phis = (Dp[:, None] * Phi) / Dp[None, :]
-    Ks = _ackermann_float(Phis, Dp * Gam, np.exp(np.array(outer_poles, complex) * T))
-    out["K"] = Ks * Dp
-    De = T ** np.arange(lam + 1, dtype=float)
-    De[lam] = T ** (lam - 1)            # d sits beside y^(lam-1) in the chain
-    Phi, Gam = _pair_float(a_bar, T, True)
-    Phis = (De[:, None] * Phi) / De[None, :]
-    C = np.zeros(lam + 1)
-    C[0] = 1.0
-    Cv = C @ Phis if form == "current" else C
-    Ls = _ackermann_float(Phis.T, Cv, np.exp(np.array(observer_poles, complex) * T))
-    out.update(L=Ls / De, Phi=Phi, Gamma=Gam)
-    return out
+# ------------------------------------------------------------------ the controllers
+def build_discrete_eso(analysis, *, structure: str, m_gains, L, realisation: str,
+                       sample_time: float, form: str, ext, docs):
+    """The exact discrete ESO controller: per output the state is the predicted estimate
+    ``zp`` of ``(y, ..., y^(lam-1), delta)`` (``ext[i]`` disturbance states, ``d_hat =
+    delta_1``); ``u`` from the corrected ``zc = zp + Lc (y - zp_1)`` (``current``) or from
+    ``zp`` (``predictive``); ``x_next = Phi zc + Gamma (B0 ua)_i`` or ``Phi zp + Gamma
+    (B0 ua)_i + Lp (y - zp_1)``. ``docs(i, form)``: the state documentation of output ``i``."""
+    from .structures.base import Builder, _syms, output_doc
+    b = Builder(analysis, m_gains=m_gains, realisation=realisation)
+    plant = analysis.plant
+    m, lams = b.m, b.lams
+    meas = _syms("y", m)
+    meas_doc = tuple(output_doc(plant, i) for i in range(m))
+    s_list, chans = [], []
+    for i in range(m):
+        z = [sp.Symbol(f"s{len(s_list) + k}", real=True) for k in range(lams[i] + ext[i])]
+        s_list.extend(z)
+        chans.append(z)
+    w_applied = b.B0 * sp.Matrix(b.ua)
+    used, x_next, init, state_doc, no_corr, d_states, pairs = [], [], [], [], {}, [], []
+    for i in range(m):
+        n = lams[i] + ext[i]
+        zp = chans[i]
+        e = b.assign(f"e{i}", meas[i] - zp[0])
+        no_corr[meas[i]] = zp[0]
+        used.append([b.assign(f"zc{i}_{k}", zp[k] + L[i][k] * e) for k in range(n)]
+                    if form == "current" else list(zp))
+        pairs.append(chain_pair_rational([float(v) for v in analysis.ude_form.a_bar[i]],
+                                         sample_time, ext[i]))
+    yhat = [used[i][:lams[i]] for i in range(m)]
+    d_list = [used[i][lams[i]] for i in range(m)]
+    v = [b.outer(i, yhat[i]) for i in range(m)]
+    u = b.ude_form_control(yhat, v, d_list)
+    for i in range(m):
+        n = lams[i] + ext[i]
+        Phi, Gam = pairs[i]
+        e = sp.Symbol(f"e{i}", real=True)
+        for k in range(n):
+            row = sum((Phi[k, j] * used[i][j] for j in range(n)), sp.Integer(0)) \
+                + Gam[k, 0] * w_applied[i]
+            if form == "predictive":
+                row += L[i][k] * e
+            x_next.append(row)
+        init.append(meas[i])
+        init.extend([sp.Integer(0)] * (n - 1))
+        state_doc.extend(docs(i, form))
+        d_states.extend(s_list.index(q) for q in chans[i][lams[i]:])
+    return b.finish(structure=structure, s=tuple(s_list), meas=meas, meas_doc=meas_doc, u=u,
+                    d_hat=d_list, init=init, state_doc=state_doc, no_correction=no_corr,
+                    x_next=x_next, sample_time=sample_time, d_states=d_states)
+
+
+def discrete_measured_ude(b, ybars, w_applied, a_rows, *, tau, order, sample_time: float):
+    """The measured UDE in discrete time (module docstring), per output: ``(s, d_hat,
+    x_next, init, state_doc)`` with ``sigma`` as the state. ``w_applied[i]``: the
+    channel's input as the plant got it; ``a_rows[i]``: the chain's ``a_bar``."""
+    s, d_list, x_next, init, doc = [], [], [], [], []
+    for i, lam in enumerate(b.lams):
+        k = int(order[i])
+        Phi, Gam, g, c = measured_gain([float(v) for v in a_rows[i]], tau[i], k, sample_time,
+                                       "[design].ude")
+        sig = [sp.Symbol(f"s{len(s) + j}", real=True) for j in range(k)]
+        s.extend(sig)
+        x = ybars[i]
+        dh = [b.assign(f"dh{i}_{j}", sig[j] + g[j] * x[lam - 1]) for j in range(k)]
+        d_list.append(dh[0])
+        pred = sum((Phi[lam - 1, j] * x[j] for j in range(lam)), sp.Integer(0)) \
+            + Gam[lam - 1, 0] * w_applied[i]
+        for r in range(k):
+            row = sum(((Phi[lam + r, lam + j] - g[r] * c[j]) * dh[j] for j in range(k)),
+                      sp.Integer(0))
+            x_next.append(row - g[r] * pred)
+            init.append(-g[r] * x[lam - 1])
+        names = b.names[i]
+        doc.append(f"UDE state sigma1 = d_hat - g1 y^(lambda-1) for {names} (exact discrete)")
+        doc.extend(f"UDE state sigma{j + 1} for {names} (d^({j}) estimate - g{j + 1} y^(lambda-1))"
+                   for j in range(1, k))
+    return s, d_list, x_next, init, doc
+
+
+def _fold_paper(design, Ad, Bmd, Bud, C, Dm, Dr):
+    nr = Dr.shape[1]
+    Brd = np.zeros((Ad.shape[0], nr))
+    if design.realisation == "paper":
+        # the estimator driven by the computed u
+        Ad, Bmd, Brd = Ad + Bud @ C, Bmd + Bud @ Dm, Bud @ Dr
+        Bud = np.zeros_like(Bud)
+    return Ad, Bmd, Brd, Bud
+
+
+def _pseudo(design, T, Ad, Bmd, Bud, C, Dm, Dr):
+    """The pseudo-continuous form ``s' = (x_next - s)/T`` of a linear discrete controller."""
+    from .linear import LinearController
+    Ad, Bmd, Brd, Bud = _fold_paper(design, Ad, Bmd, Bud, C, Dm, Dr)
+    ns = Ad.shape[0]
+    return LinearController(A=(Ad - np.eye(ns)) / T, Bm=Bmd / T, Br=Brd / T, Bu=Bud / T,
+                            C=C, Dm=Dm, Dr=Dr)
+
+
+def eso_linear_controller(design, T: float, kind: str = "eso"):
+    """The linear controller of an exact ESO-type design (``observer_iol_eso``,
+    ``observer_iol_udem``) redesigned at sample time ``T`` (the same requested poles,
+    ``tau``, form and realisation; the pair in double), in the pseudo-continuous form
+    ``s' = (x_next - s)/T`` the stability tools read (forward Euler at ``T`` gives the map
+    back). The controller is linear, so this is it exactly.
+
+    ``kind``: ``"eso"``, ``"implemented"`` or ``"observer_ude"`` (:func:`channel_design`).
+    """
+    an = design.analysis
+    lams = an.relative_degree
+    m = design.plant.m
+    form = design.observer_form
+    B0 = np.array(an.ude_form.b0, float)
+    Binv = np.linalg.inv(B0)
+    order = design.order or (1,) * m
+    ns = sum(lam + (order[i] if kind == "observer_ude" else 1) for i, lam in enumerate(lams))
+    nr = sum(lam + 1 for lam in lams)
+    Ad, Bmd, Bud = np.zeros((ns, ns)), np.zeros((ns, m)), np.zeros((ns, m))
+    Gs, Gm, Gr = np.zeros((m, ns)), np.zeros((m, m)), np.zeros((m, nr))
+    so = ro = 0
+    for i, lam in enumerate(lams):
+        a = [float(v) for v in an.ude_form.a_bar[i]]
+        tau = design.tau[i] if design.tau else None
+        ch = channel_design(a, T, outer=design.outer_requested[i], kind=kind, form=form,
+                            observer=design.observer_requested[i], tau=tau, order=order[i],
+                            numeric=True)
+        Phi, Gam = _floats(ch["Phi"]), _floats(ch["Gamma"]).reshape(-1)
+        n = Phi.shape[0]
+        L = np.array([float(v) for v in ch["L"]])
+        K = np.array([float(v) for v in ch["K"]])
+        C = np.zeros(n)
+        C[0] = 1.0
+        if form == "current":                  # the estimate the law uses: Es s + Em y
+            Es, Em = np.eye(n) - np.outer(L, C), L
+            Ad_i, Bm_i = Phi @ Es, Phi @ Em
+        else:
+            Es, Em = np.eye(n), np.zeros(n)
+            Ad_i, Bm_i = Phi - np.outer(L, C), L
+        sl = slice(so, so + n)
+        Ad[sl, sl] = Ad_i
+        Bmd[sl, i] = Bm_i
+        Bud[sl, :] = np.outer(Gam, B0[i, :])
+        row = np.zeros(n)                      # w_i = ... + K (r_vec - y_hat) - d_hat
+        row[:lam] = -K
+        row[lam] = -1.0
+        Gs[i, sl] = row @ Es
+        Gm[i, i] = row @ Em
+        Gr[i, ro:ro + lam] = K - np.array(a)
+        Gr[i, ro + lam] = 1.0
+        so, ro = so + n, ro + lam + 1
+    return _pseudo(design, T, Ad, Bmd, Bud, Binv @ Gs, Binv @ Gm, Binv @ Gr)
+
+
+def measured_linear_controller(design, T: float):
+    """:func:`eso_linear_controller` for the measured UDE of ``iol_udem`` (module docstring)."""
+    an = design.analysis
+    lams = an.relative_degree
+    m = design.plant.m
+    B0 = np.array(an.ude_form.b0, float)
+    Binv = np.linalg.inv(B0)
+    ns = sum(design.order)
+    nm = sum(lams)
+    nr = sum(lam + 1 for lam in lams)
+    Ad, Bmd, Bud = np.zeros((ns, ns)), np.zeros((ns, nm)), np.zeros((ns, m))
+    Gs, Gm, Gr = np.zeros((m, ns)), np.zeros((m, nm)), np.zeros((m, nr))
+    so = mo = ro = 0
+    for i, lam in enumerate(lams):
+        k = int(design.order[i])
+        a = [float(v) for v in an.ude_form.a_bar[i]]
+        ch = channel_design(a, T, outer=design.outer_requested[i], kind="measured",
+                            tau=design.tau[i], order=k, numeric=True)
+        Phi, Gam = _floats(ch["Phi"]), _floats(ch["Gamma"]).reshape(-1)
+        g = np.array([float(v) for v in ch["g"]])
+        c = np.array([float(v) for v in ch["c"]])
+        K = np.array([float(v) for v in ch["K"]])
+        Mf = Phi[lam:, lam:] - np.outer(g, c)
+        el = np.zeros(lam)
+        el[-1] = 1.0
+        Em = np.outer(g, el)                   # delta_hat = sigma + Em x
+        ss, sm = slice(so, so + k), slice(mo, mo + lam)
+        Ad[ss, ss] = Mf
+        Bmd[ss, sm] = Mf @ Em - np.outer(g, Phi[lam - 1, :lam])
+        Bud[ss, :] = np.outer(-g * Gam[lam - 1], B0[i, :])
+        Gs[i, so] = -1.0
+        Gm[i, sm] = -K - Em[0]
+        Gr[i, ro:ro + lam] = K - np.array(a)
+        Gr[i, ro + lam] = 1.0
+        so, mo, ro = so + k, mo + lam, ro + lam + 1
+    return _pseudo(design, T, Ad, Bmd, Bud, Binv @ Gs, Binv @ Gm, Binv @ Gr)

@@ -314,6 +314,9 @@ class Design:
     warnings : tuple of str
     observer_form : str or None
         ``"current"`` or ``"predictive"`` for the observer structures, None otherwise.
+    implemented : tuple of bool
+        Per output, whether the estimator's poles are the implemented estimator's
+        (:attr:`~ude_design.design.structures.base.Estimator.implemented`).
     """
 
     analysis: Analysis = field(repr=False)
@@ -336,6 +339,7 @@ class Design:
     checks: dict = field(default_factory=lambda: dict(CHECK_DEFAULTS))
     default_observer: bool = False
     observer_form: object = None
+    implemented: tuple = ()
 
     @property
     def plant(self):
@@ -519,6 +523,7 @@ def design(analysis: Analysis, spec: DesignSpec | None = None) -> Design:
         out_ach.append(placed if exact else _eig(companion([-v for v in mg])))
 
     realisations = set()
+    implemented: list = []
     defaulted: list = []
     late: list = []
     taus, orders, Ls, obs_req, obs_ach = [], [], [], [], []
@@ -552,6 +557,7 @@ def design(analysis: Analysis, spec: DesignSpec | None = None) -> Design:
                 observer=ob, tau=u.get("tau"), order=order, outer_poles=tuple(out_req[i]),
                 sample_time=T, allow_unstable=spec.allow_unstable, where=where_o,
                 where_ude=where, warn=warn, discretization=spec.discretization, form=form))
+        implemented.append(bool(est.implemented))
         if structure.observer_keys:
             Ls.append(est.L)
             obs_req.append(est.requested)
@@ -574,7 +580,7 @@ def design(analysis: Analysis, spec: DesignSpec | None = None) -> Design:
     reference_poles(spec.reference, lams, out_ach, plant.output_names)  # [design.reference]
     controller = build_controller(analysis, spec.structure, m_gains=m_gains, L=Ls, tau=taus,
                                   order=orders, realisation=realisation, sample_time=T,
-                                  form=form if exact else None)
+                                  discrete={"form": form} if exact else None)
     for text in warn:
         warnings.warn(text, UdeDesignWarning, stacklevel=2)
     return Design(
@@ -586,6 +592,7 @@ def design(analysis: Analysis, spec: DesignSpec | None = None) -> Design:
         observer_requested=tuple(obs_req), observer_achieved=tuple(obs_ach),
         controller=controller, warnings=tuple(warn), checks=checks,
         default_observer=bool(defaulted), observer_form=form,
+        implemented=tuple(implemented),
     )
 
 

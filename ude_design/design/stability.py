@@ -277,9 +277,10 @@ def _rho(M: np.ndarray) -> float:
     return float(np.max(np.abs(np.linalg.eigvals(M))))
 
 
-def _max_stable_T(ctrl, plant, method: str, continuous_stable: bool) -> float:
+def _max_stable_T(ctrl, plant, method: str, continuous_stable: bool, points: int = 221) -> float:
     """The largest stable sample time of ``method`` (``ctrl``: a controller, or a function
-    of ``T`` giving the controller at that sample time, for discrete-native structures)."""
+    of ``T`` giving the controller at that sample time, for discrete-native structures;
+    ``points``: of the grid from 1e-7 to 1e4 s searched before the bisection)."""
     if not continuous_stable:
         return 0.0
     at = ctrl if callable(ctrl) else (lambda T: ctrl)
@@ -291,7 +292,7 @@ def _max_stable_T(ctrl, plant, method: str, continuous_stable: bool) -> float:
             return float("inf")
         with np.errstate(over="ignore", invalid="ignore"):
             return _rho(discrete_closed_loop(c, plant, T, method))
-    grid = np.logspace(-7, 4, 221)
+    grid = np.logspace(-7, 4, points)
     last_ok = None
     for T in grid:
         if rho_at(T) < 1.0 - 1e-12:
@@ -888,8 +889,10 @@ def analyze_stability(design) -> Stability:
     }
     if native:
         at_T = (lambda Ts: struct.linear_controller_at(design, Ts))
+        # an exact design is redesigned at each T searched: 10 points a decade, not 20
         max_T = {design.discretization: _max_stable_T(at_T, p_nom, design.discretization,
-                                                      bool(stable["discrete_nominal_plant"]))}
+                                                      bool(stable["discrete_nominal_plant"]),
+                                                      111 if exact else 221)}
         rec = None
         if exact:
             rec = _recommended_exact(design, at_T, p_nom) if stable["discrete_nominal_plant"] else None

@@ -36,8 +36,8 @@ import numpy as np
 import sympy as sp
 
 from ...errors import DesignError
-from .base import (Builder, Estimator, Structure, _syms, check_stable_poles, default_bandwidth,
-                   eig_sorted, output_doc, output_unit)
+from .base import (Estimator, Structure, check_stable_poles, default_bandwidth, eig_sorted,
+                   output_doc, output_unit)
 from .observer_iol_udem import build_observer, eso_of_polynomial
 
 __all__ = ["ObserverIolEso", "eso_gains", "eso_matrix"]
@@ -75,70 +75,6 @@ def _float_polynomial(a_bar, l) -> np.ndarray:
     lam = len(a_bar)
     P = limits.observer_polynomial(a_bar, limits.gain_floats(l[:lam], "observer"))
     return np.concatenate([np.asarray(P, float), [float(l[lam])]])
-
-
-def build_discrete_eso(analysis, *, structure: str, m_gains, L, realisation: str,
-                       sample_time: float, form: str):
-    """The exact discrete ESO controller (:mod:`ude_design.design.exact`): per output the
-    state is the predicted estimate ``zp`` of ``(y, ..., y^(lam-1), d)``; ``u`` from the
-    corrected ``zc = zp + Lc (y - zp_1)`` (``current``) or from ``zp`` (``predictive``);
-    ``x_next = Phi zc + Gamma (B0 ua)_i`` or ``Phi zp + Gamma (B0 ua)_i + Lp (y - zp_1)``."""
-    from ..exact import chain_pair_rational
-    b = Builder(analysis, m_gains=m_gains, realisation=realisation)
-    plant = analysis.plant
-    m, lams = b.m, b.lams
-    meas = _syms("y", m)
-    meas_doc = tuple(output_doc(plant, i) for i in range(m))
-    s_list, chans = [], []
-    for i in range(m):
-        n = lams[i] + 1
-        z = [sp.Symbol(f"s{len(s_list) + k}", real=True) for k in range(n)]
-        s_list.extend(z)
-        chans.append(z)
-    w_applied = b.B0 * sp.Matrix(b.ua)
-    used, x_next, init, state_doc, no_corr, d_states = [], [], [], [], {}, []
-    pairs = []
-    for i in range(m):
-        lam = lams[i]
-        n = lam + 1
-        zp = chans[i]
-        e = b.assign(f"e{i}", meas[i] - zp[0])
-        no_corr[meas[i]] = zp[0]
-        if form == "current":
-            zu = [b.assign(f"zc{i}_{k}", zp[k] + L[i][k] * e) for k in range(n)]
-        else:
-            zu = list(zp)
-        used.append(zu)
-        pairs.append(chain_pair_rational([float(v) for v in analysis.ude_form.a_bar[i]],
-                                         sample_time))
-    yhat = [used[i][:lams[i]] for i in range(m)]
-    d_list = [used[i][lams[i]] for i in range(m)]
-    v = [b.outer(i, yhat[i]) for i in range(m)]
-    u = b.ude_form_control(yhat, v, d_list)
-    for i in range(m):
-        lam = lams[i]
-        n = lam + 1
-        Phi, Gam = pairs[i]
-        zp = chans[i]
-        e = sp.Symbol(f"e{i}", real=True)
-        src = used[i]
-        for k in range(n):
-            row = sum((Phi[k, j] * src[j] for j in range(n)), sp.Integer(0)) + Gam[k, 0] * w_applied[i]
-            if form == "predictive":
-                row += L[i][k] * e
-            x_next.append(row)
-        init.append(meas[i])
-        init.extend([sp.Integer(0)] * lam)
-        what = "predicted " if form == "current" else ""
-        for k in range(lam):
-            state_doc.append(output_doc(plant, i, k, f"ESO {what}estimate of "))
-        du = output_unit(plant, i, lam)
-        state_doc.append(f"ESO {what}extended state: estimate of d for {plant.output_names[i]}"
-                         + (f" ({du})" if du else ""))
-        d_states.append(s_list.index(zp[lam]))
-    return b.finish(structure=structure, s=tuple(s_list), meas=meas, meas_doc=meas_doc, u=u,
-                    d_hat=d_list, init=init, state_doc=state_doc, no_correction=no_corr,
-                    x_next=x_next, sample_time=sample_time, d_states=d_states)
 
 
 class ObserverIolEso(Structure):
@@ -201,12 +137,23 @@ class ObserverIolEso(Structure):
         from ..exact import eso_linear_controller
         return eso_linear_controller(design, T)
 
-    def build(self, analysis, *, m_gains, L, tau, order, realisation, sample_time, form=None):
-        if form is not None:
-            return build_discrete_eso(analysis, structure=self.name, m_gains=m_gains, L=L,
-                                      realisation=realisation, sample_time=sample_time, form=form)
+    def build(self, analysis, *, m_gains, L, tau, order, realisation, sample_time, discrete=None):
         plant = analysis.plant
         names = plant.output_names
+        if discrete is not None:
+            form = discrete["form"]
+            from ..exact import build_discrete_eso
+
+            def docs(i, form):
+                what = "predicted " if form == "current" else ""
+                lam = analysis.relative_degree[i]
+                du = output_unit(plant, i, lam)
+                return ([output_doc(plant, i, k, f"ESO {what}estimate of ") for k in range(lam)]
+                        + [f"ESO {what}extended state: estimate of d for {names[i]}"
+                           + (f" ({du})" if du else "")])
+            return build_discrete_eso(analysis, structure=self.name, m_gains=m_gains, L=L,
+                                      realisation=realisation, sample_time=sample_time, form=form,
+                                      ext=[1] * plant.m, docs=docs)
 
         def extension(i, lam):
             du = output_unit(plant, i, lam)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import shutil
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -30,6 +31,8 @@ from ude_design.design.spec import DesignSpec, design
 from ude_design.errors import DesignError
 from ude_design.model.analysis import analyze
 from ude_design.model.plant import make_plant
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 needs_cc = pytest.mark.skipif(shutil.which("gcc") is None and shutil.which("cc") is None,
                               reason="host C compiler missing")
@@ -63,7 +66,8 @@ def _design(plant, known_linear="jacobian", **table):
 
 
 def _chain(d):
-    """The nominal UDE-form chain (d exogenous): ``(A, B, M)`` with ``meas = M x``."""
+    """The nominal UDE-form chain (d exogenous): ``(A, B, M)`` with ``meas = M x`` (the
+    outputs, or all the derivatives for a structure that measures them)."""
     an = d.analysis
     lams = an.relative_degree
     n, m = sum(lams), d.plant.m
@@ -76,6 +80,8 @@ def _chain(d):
         B[off + lam - 1, :] = an.ude_form.b0[i]
         M[i, off] = 1.0
         off += lam
+    if len(d.controller.meas) == n:
+        M = np.eye(n)
     return A, B, M
 
 
@@ -132,12 +138,28 @@ def _loop_polynomial(d, tmp_path):
 def _target(d):
     poles = [p for ps in d.outer_requested for p in ps] + \
             [p for ps in d.observer_requested for p in ps]
+    if not d.observer_requested:        # a measured UDE: its filter poles
+        poles += [-1.0 / tau for tau, k in zip(d.tau, d.order) for _ in range(k)]
     return np.real(np.poly(np.exp(np.array(poles, complex) * d.sample_time)))
 
 
+ESO = "observer_iol_eso"
 CASES = {
     "di-current": (double_integrator, {"known_linear": "none", "outer": {"poles": [-10.0, -10.0]},
                                        "observer": {"bandwidth": 100.0}}),
+    "spring-udem-implemented": (spring, {"structure": "observer_iol_udem",
+                                         "outer": {"poles": [-8.0, -10.0]},
+                                         "observer": {"implemented_poles": [-60.0, -70.0, -80.0]}}),
+    "spring-udem-predictive": (spring, {"structure": "observer_iol_udem",
+                                        "outer": {"poles": [-8.0, -10.0]},
+                                        "observer": {"implemented_poles": [-60.0] * 3},
+                                        "observer_form": "predictive"}),
+    "spring-iol_udem": (spring, {"structure": "iol_udem", "outer": {"poles": [-8.0, -10.0]},
+                                 "ude": {"tau": 0.02}}),
+    "spring-iol_udem-order2": (spring, {"structure": "iol_udem", "outer": {"poles": [-8.0, -10.0]},
+                                        "ude": {"tau": 0.02, "order": 2}}),
+    "carts-iol_udem": (carts, {"structure": "iol_udem", "outer": {"poles": [-6.0, -7.0]},
+                               "ude": {"tau": 0.03}}),
     "di-predictive": (double_integrator, {"outer": {"poles": [-10.0, -10.0]},
                                           "observer": {"bandwidth": 100.0},
                                           "observer_form": "predictive"}),
@@ -152,16 +174,62 @@ CASES = {
 @pytest.mark.parametrize("case", list(CASES))
 def test_the_sampled_loop_has_the_requested_poles(tmp_path, case, T):
     plant, table = CASES[case]
-    d = _design(plant(), structure="observer_iol_eso", sample_time=T, discretization="exact",
-                **table)
+    table = dict(table)
+    table.setdefault("structure", ESO)
+    d = _design(plant(), sample_time=T, discretization="exact", **table)
     got, want = _loop_polynomial(d, tmp_path), _target(d)
     assert got.shape == want.shape
     assert np.max(np.abs(got - want)) < 1e-9 * np.max(np.abs(want)), (got, want)
     # the emulated continuous design (zoh) of the same poles does not place them: the
     # comparison can fail
-    z = _design(plant(), structure="observer_iol_eso", sample_time=T, discretization="zoh",
+    z = _design(plant(), sample_time=T, discretization="zoh",
                 **{k: v for k, v in table.items() if k != "observer_form"})
     assert np.max(np.abs(_loop_polynomial(z, tmp_path / "zoh") - want)) > 1e-6
+
+
+@needs_cc
+@pytest.mark.parametrize("structure", [ESO, "iol_udem"])
+def test_two_tanks_per_channel(tmp_path, structure):
+    """MIMO, per output channel after B0^-1, on the example file (T = 0.01 s there)."""
+    from ude_design.design.load import design_of
+    from ude_design.model.plantfile import load_plant_file
+    pf = load_plant_file(EXAMPLES / "two_tanks.toml")
+    d = design_of(pf, structure=structure, discretization="exact")
+    assert d.plant.m == 2 and d.sample_time == 0.01
+    got, want = _loop_polynomial(d, tmp_path), _target(d)
+    assert np.max(np.abs(got - want)) < 1e-9 * np.max(np.abs(want)), (got, want)
+
+
+@needs_cc
+@pytest.mark.parametrize("form", ["current", "predictive"])
+def test_observer_and_ude_in_the_papers_meaning(tmp_path, form):
+    """``observer_iol_udem`` with explicit observer poles and tau: the observer alone at
+    exp(p T), the UDE filter (on the observer's estimates) at exp(-T/tau); the loop the C
+    closes has the outer poles and the implemented estimator's, which is not the product
+    of the two (as in continuous time)."""
+    T, tau = 0.002, 0.02
+    d = _design(spring(), structure="observer_iol_udem", sample_time=T, discretization="exact",
+                outer={"poles": [-8.0, -10.0]}, observer={"poles": [-60.0, -60.0]},
+                ude={"tau": tau}, observer_form=form)
+    a = np.array(d.analysis.ude_form.a_bar[0], float)
+    Ae = np.array([[0.0, 1.0, 0.0], [a[0], a[1], 1.0], [0.0, 0.0, 0.0]])
+    Phi, _ = _zoh(Ae, np.array([[0.0], [1.0], [0.0]]), T)
+    L = np.array(d.L[0], float)
+    C = np.array([1.0, 0.0])
+    Pp = Phi[:2, :2]
+    obs = Pp - np.outer(L[:2], C @ Pp if form == "current" else C)
+    assert np.allclose(np.real(np.poly(obs)), np.poly([np.exp(-60.0 * T)] * 2), rtol=0, atol=1e-12)
+    g = L[2] / L[1]
+    assert abs((1.0 - g * Phi[1, 2]) - np.exp(-T / tau)) < 1e-12
+    Ce = np.array([1.0, 0.0, 0.0])
+    est = Phi - np.outer(L, Ce @ Phi if form == "current" else Ce)
+    want = np.real(np.polymul(np.poly(np.exp(np.array([-8.0, -10.0]) * T)), np.poly(est)))
+    got = _loop_polynomial(d, tmp_path)
+    assert np.max(np.abs(got - want)) < 1e-9 * np.max(np.abs(want))
+    # not the product eq. 37 would give
+    naive = np.real(np.polymul(np.poly(np.exp(np.array([-8.0, -10.0, -60.0, -60.0]) * T)),
+                               [1.0, -np.exp(-T / tau)]))
+    assert np.max(np.abs(got - naive)) > 1e-6
 
 
 # ------------------------------------------------------------------ the published reference

@@ -187,7 +187,12 @@ def ackermann(Phi, Gam, coeffs):
         P = P * Phi + mpmath.eye(n) * c
     en = mpmath.zeros(n, 1)
     en[n - 1, 0] = 1
-    x = mpmath.lu_solve(W.T, en)            # x^T = e_n^T W^-1
+    try:
+        x = mpmath.lu_solve(W.T, en)        # x^T = e_n^T W^-1
+    except ZeroDivisionError:
+        raise DesignError("the sampled pair is numerically not controllable (observable) at "
+                          "this sample time: its modes are lost in the hold; choose another "
+                          "sample time") from None
     K = x.T * P
     return [K[0, j] for j in range(n)]
 
@@ -236,6 +241,16 @@ def channel_design(a_bar, T: float, *, outer=None, kind: str = "outer", form: st
         ``K``, ``m`` (``K - a_bar``; None without ``outer``), ``L``, ``g``, ``c``, ``tau``
         (where they apply), ``Phi``, ``Gamma``, ``ext``.
     """
+    try:
+        return _channel_design(a_bar, T, outer=outer, kind=kind, form=form, observer=observer,
+                               tau=tau, order=order, numeric=numeric, where=where)
+    except DesignError as exc:
+        if str(exc).startswith(where):
+            raise
+        raise DesignError(f"{where}: at T = {T:g} s {exc}") from None
+
+
+def _channel_design(a_bar, T, *, outer, kind, form, observer, tau, order, numeric, where):
     lam = len(a_bar)
     ext = {"outer": 0, "eso": 1, "implemented": 1}.get(kind, int(order))
     _check_aliasing(a_bar, T, where, "pair of the chain")
@@ -472,7 +487,8 @@ def eso_linear_controller(design, T: float, kind: str = "eso"):
     ``s' = (x_next - s)/T`` the stability tools read (forward Euler at ``T`` gives the map
     back). The controller is linear, so this is it exactly.
 
-    ``kind``: ``"eso"``, ``"implemented"`` or ``"observer_ude"`` (:func:`channel_design`).
+    ``kind``: ``"eso"``, ``"implemented"`` or ``"observer_ude"`` (:func:`channel_design`),
+    or one such per output.
     """
     an = design.analysis
     lams = an.relative_degree
@@ -481,7 +497,8 @@ def eso_linear_controller(design, T: float, kind: str = "eso"):
     B0 = np.array(an.ude_form.b0, float)
     Binv = np.linalg.inv(B0)
     order = design.order or (1,) * m
-    ns = sum(lam + (order[i] if kind == "observer_ude" else 1) for i, lam in enumerate(lams))
+    kinds = [kind] * m if isinstance(kind, str) else list(kind)
+    ns = sum(lam + (order[i] if kinds[i] == "observer_ude" else 1) for i, lam in enumerate(lams))
     nr = sum(lam + 1 for lam in lams)
     Ad, Bmd, Bud = np.zeros((ns, ns)), np.zeros((ns, m)), np.zeros((ns, m))
     Gs, Gm, Gr = np.zeros((m, ns)), np.zeros((m, m)), np.zeros((m, nr))
@@ -489,7 +506,7 @@ def eso_linear_controller(design, T: float, kind: str = "eso"):
     for i, lam in enumerate(lams):
         a = [float(v) for v in an.ude_form.a_bar[i]]
         tau = design.tau[i] if design.tau else None
-        ch = channel_design(a, T, outer=design.outer_requested[i], kind=kind, form=form,
+        ch = channel_design(a, T, outer=design.outer_requested[i], kind=kinds[i], form=form,
                             observer=design.observer_requested[i], tau=tau, order=order[i],
                             numeric=True)
         Phi, Gam = _floats(ch["Phi"]), _floats(ch["Gamma"]).reshape(-1)
@@ -555,3 +572,16 @@ def measured_linear_controller(design, T: float):
         Gr[i, ro + lam] = 1.0
         so, mo, ro = so + k, mo + lam, ro + lam + 1
     return _pseudo(design, T, Ad, Bmd, Bud, Binv @ Gs, Binv @ Gm, Binv @ Gr)
+
+
+def implemented_s_plane(design, i: int) -> tuple:
+    """The implemented estimator's poles of output ``i`` of an exact ESO-type design (its
+    error dynamics, double, mapped back by ``ln z / T``)."""
+    T = design.sample_time
+    lam = design.analysis.relative_degree[i]
+    ext = len(design.L[i]) - lam
+    with mpmath.workdps(_dps(T, lam + ext)):
+        Phi, _ = zoh_chain([float(v) for v in design.analysis.ude_form.a_bar[i]], T, ext)
+    M = _error_matrix(_floats(Phi), np.array([float(v) for v in design.L[i]]),
+                      design.observer_form)
+    return s_plane_of(M, T)

@@ -785,10 +785,17 @@ def _remedy(design, checks, margins) -> dict | None:
             warnings.simplefilter("ignore")
             alt = _design(design.analysis, alt_spec)
             point = loop_equilibrium(alt, "nominal")
-            ctrl, plant, cont, _ = _loop_sets(alt, point, ControllerFunctions(alt))
-            if not _is_stable(cont, False):
-                return None
-            alt_m = _margins(ctrl, plant)
+            ctrl, plant, cont, disc = _loop_sets(alt, point, ControllerFunctions(alt))
+            if structures.of(alt).discrete_native:
+                # an exact discrete design: its sampled loop is the one judged
+                if not _is_stable(disc, True):
+                    return None
+                alt_m = _margins_sampled(ctrl, plant, alt.sample_time, alt.discretization)
+                cont = s_plane(disc, alt.sample_time)
+            else:
+                if not _is_stable(cont, False):
+                    return None
+                alt_m = _margins(ctrl, plant)
     except Exception:  # noqa: BLE001 - a remedy that cannot be designed is no remedy
         return None
     alt_checks = _checks(alt, alt_m, cont)

@@ -73,14 +73,28 @@ class MeasuredUde(Structure):
         return filter_block(design, i, Ac)
 
     def header_lines(self, design, gains):
+        if design.discretization == "exact":
+            return [f" *   UDE tau = {gains['tau']} s, filter order {gains['order']}: the filter "
+                    "designed on the sampled chain, poles at exp(-T/tau) (exact)"]
         return [f" *   UDE tau = {gains['tau']} s, filter order {gains['order']} (eqs. 15, 38)"]
 
     def text_lines(self, design, gains, fmt):
+        if design.discretization == "exact":
+            return [f"  UDE tau = {gains['tau']}, filter order {gains['order']}: designed on the "
+                    "sampled chain (exact), filter poles at exp(-T/tau), d_hat_k from the "
+                    "measurement of sample k",
+                    "  exact discrete design: outer poles at exp(lambda T) on the ZOH model of the "
+                    "chain (m = K - a_bar, the feedback no longer cancels a_bar term by term)"]
         return ([f"  UDE tau = {gains['tau']}, filter order {gains['order']}"]
                 + eso_text_lines(self, design, fmt))
 
     def eso_equivalent(self, design):
-        return measured_eso_equivalent(design)
+        out = measured_eso_equivalent(design)
+        if design.discretization == "exact":
+            # the discrete filter's gains are not the continuous C(k, j)/tau^j
+            out = [dict(eq, gains=None, kind="reduced, discrete (exact): filter poles at "
+                        "exp(-T/tau)") for eq in out]
+        return out
 
 
 class IolUdem(MeasuredUde):
@@ -89,11 +103,27 @@ class IolUdem(MeasuredUde):
     measures = "output_derivatives"
     model = "ude_form"
 
-    def build(self, analysis, *, m_gains, L, tau, order, realisation, sample_time):
+    exact_design = True
+
+    def exact_linear_controller(self, design, T):
+        from ..exact import measured_linear_controller
+        return measured_linear_controller(design, T)
+
+    def build(self, analysis, *, m_gains, L, tau, order, realisation, sample_time, discrete=None):
         b = Builder(analysis, m_gains=m_gains, realisation=realisation)
         meas, meas_doc, ybars = b.measured_derivatives()
         v = [b.outer(i, ybars[i]) for i in range(b.m)]
         w_applied = b.B0 * sp.Matrix(b.ua)
+        if discrete is not None:
+            # the UDE filter designed on the sampled chain (design/exact.py)
+            from ..exact import discrete_measured_ude
+            s, d_list, x_next, init, state_doc = discrete_measured_ude(
+                b, ybars, w_applied, analysis.ude_form.a_bar, tau=tau, order=order,
+                sample_time=sample_time)
+            u = b.ude_form_control(ybars, v, d_list)
+            return b.finish(structure=self.name, s=s, meas=meas, meas_doc=meas_doc, u=u,
+                            d_hat=d_list, init=init, state_doc=state_doc, uses_meas_last=True,
+                            x_next=x_next, sample_time=sample_time, d_states=range(len(s)))
 
         def known(i):
             return b.a_bar_times(i, ybars[i]) + w_applied[i]

@@ -214,7 +214,23 @@ class ObserverIolUdem(Structure):
             L = observer_gains(a_bar, coeffs)
             limits.check_placed_poles(
                 req_poles, limits.observer_polynomial(a_bar, limits.gain_floats(L, where_o)), L, where_o)
-        achieved = eig_sorted(observer_matrix(a_bar, L))
+        if req.discretization == "exact":
+            # designed on the sampled chain (design/exact.py): the implemented estimator at
+            # exp(p T), or the observer at exp(p T) and the UDE filter at exp(-T/tau)
+            from ..exact import implemented_design, observer_ude_design
+            a = [float(v) for v in a_bar]
+            if implemented:
+                L, tau_d, achieved = implemented_design(a, req_poles, req.sample_time, req.form,
+                                                        where_o)
+                tau = limits.check_time(tau_d, f"{where_o}.implemented_poles: the implied tau")
+            else:
+                if tau is None:
+                    tau = 1.0 / max(abs(p) for p in req_poles)
+                tau = limits.check_time(tau, f"{where}.tau")
+                L, achieved = observer_ude_design(a, req_poles, tau, order, req.sample_time,
+                                                  req.form, where_o)
+        else:
+            achieved = eig_sorted(observer_matrix(a_bar, L))
         if tau is None:
             tau = 1.0 / max(abs(p) for p in req_poles)
         tau = limits.check_time(tau, f"{where}.tau")
@@ -233,9 +249,32 @@ class ObserverIolUdem(Structure):
                          achieved=achieved, defaulted=defaulted, implemented=implemented,
                          warnings=tuple(late))
 
-    def build(self, analysis, *, m_gains, L, tau, order, realisation, sample_time):
+    exact_design = True
+
+    def exact_linear_controller(self, design, T):
+        from ..exact import eso_linear_controller
+        kinds = ["implemented" if imp else "observer_ude" for imp in design.implemented]
+        return eso_linear_controller(design, T, kinds)
+
+    def build(self, analysis, *, m_gains, L, tau, order, realisation, sample_time, discrete=None):
         plant = analysis.plant
         names = plant.output_names
+        if discrete is not None:
+            from ..exact import build_discrete_eso
+            form = discrete["form"]
+
+            def docs(i, form):
+                what = "predicted " if form == "current" else ""
+                lam = analysis.relative_degree[i]
+                du = output_unit(plant, i, lam)
+                unit = f" ({du})" if du else ""
+                return ([output_doc(plant, i, k, f"observer {what}estimate of ") for k in range(lam)]
+                        + [f"UDE {what}estimate of d for {names[i]}" + unit]
+                        + [f"UDE {what}estimate of d^({j}) for {names[i]} (filter order "
+                           f"{order[i]})" for j in range(1, order[i])])
+            return build_discrete_eso(analysis, structure=self.name, m_gains=m_gains, L=L,
+                                      realisation=realisation, sample_time=sample_time, form=form,
+                                      ext=list(order), docs=docs)
 
         def extension(i, lam):
             k = order[i]
@@ -276,10 +315,26 @@ class ObserverIolUdem(Structure):
         return all(k == 1 for k in design.order)
 
     def header_lines(self, design, gains):
+        if design.discretization == "exact":
+            return [f" *   discrete observer and UDE gains L = {gains['L']} ({design.observer_form} "
+                    "form; the last order entries drive the UDE estimate)",
+                    f" *   UDE tau = {gains['tau']} s, filter order {gains['order']}: filter poles "
+                    "at exp(-T/tau) (exact)"]
         return [f" *   observer gains L = {gains['L']} (eq. 27)",
                 f" *   UDE tau = {gains['tau']} s, filter order {gains['order']} (eqs. 15, 38)"]
 
     def text_lines(self, design, gains, fmt):
+        if design.discretization == "exact":
+            what = ("the implemented estimator (observer and UDE) at exp(p T)"
+                    if all(design.implemented) else
+                    "observer at exp(p T), UDE filter at exp(-T/tau) on the observer's estimates")
+            return [f"  discrete observer and UDE gains L = {gains['L']}  ({design.observer_form} "
+                    f"form; {what}; p = {[fmt(p) for p in design.observer_requested]}, placed "
+                    f"(ln z / T) {[fmt(p) for p in design.observer_achieved]})",
+                    f"  UDE tau = {gains['tau']}, filter order {gains['order']}",
+                    "  exact discrete design: placed on the ZOH model of the chain (outer poles at "
+                    "exp(lambda T); m = K - a_bar, the feedback no longer cancels a_bar term by "
+                    "term)"] + eso_text_lines(self, design, fmt)
         lines = [f"  observer gains L = {gains['L']}  (poles of A_p - L C_p "
                  f"{[fmt(p) for p in design.observer_achieved]})",
                  f"  UDE tau = {gains['tau']}, filter order {gains['order']}"]
@@ -287,6 +342,16 @@ class ObserverIolUdem(Structure):
 
     def eso_equivalent(self, design):
         out = []
+        if design.discretization == "exact":
+            from ..exact import implemented_s_plane
+            for i, lam in enumerate(design.analysis.relative_degree):
+                poles = implemented_s_plane(design, i)
+                out.append({"gains": [float(v) for v in design.L[i]],
+                            "poles": [[z.real, z.imag] for z in poles],
+                            "bandwidth": float(np.prod([abs(z) for z in poles]) ** (1.0 / len(poles))),
+                            "kind": f"discrete ESO of order lambda + {design.order[i]}, "
+                                    f"{design.observer_form} form"})
+            return out
         for i, lam in enumerate(design.analysis.relative_degree):
             a_bar = design.analysis.ude_form.a_bar[i]
             L, tau, k = design.L[i], float(design.tau[i]), int(design.order[i])

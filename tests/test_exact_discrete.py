@@ -342,3 +342,23 @@ def test_aliasing_sample_time_is_refused():
         _design(osc, structure="observer_iol_eso", discretization="exact",
                 sample_time=float(np.pi / 20.0), outer={"poles": [-2.0, -2.0]},
                 observer={"bandwidth": 10.0})
+
+
+def test_command_line_options(capsys):
+    """``--discretization exact`` and ``--observer-form``: one line ``error: ...`` and exit 2
+    where they do not apply; the design text names the exact design and its form."""
+    from ude_design.cli import main
+    plant = str(EXAMPLES / "two_tanks.toml")
+    for argv, text in (
+            (["--structure", "iol_tdc", "--discretization", "exact"], "does not apply to iol_tdc"),
+            (["--observer-form", "late"], "--observer-form must be one of current, predictive"),
+            (["--structure", "iol_udem", "--observer-form", "current"], "observer_form applies to"),
+            (["--observer-form", "current", "--discretization", "zoh"], "needs discretization")):
+        code = main(["design", plant, *argv])
+        err = capsys.readouterr().err
+        assert code == 2 and err.count("\n") == 1 and err.startswith("error: ") and text in err, err
+    assert main(["design", plant, "--structure", "observer_iol_eso", "--discretization", "exact",
+                 "--observer-form", "predictive"]) == 0
+    out = capsys.readouterr().out
+    assert "exact" in out.splitlines()[0]
+    assert "discrete ESO gains L = " in out and "predictive form" in out

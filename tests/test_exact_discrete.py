@@ -117,12 +117,14 @@ def _maps(d, tmp_path):
         assert ctl.update(y, ref, a) == 0
         return ctl.x.copy()
 
+    def cols(vectors, rows):
+        return np.column_stack(vectors) if vectors else np.zeros((rows, 0))
     u0, x0 = out(s0, meas), upd(s0, meas, ua)
-    Cs = np.column_stack([out(s0 + np.eye(ns)[j], meas) - u0 for j in range(ns)])
-    Dm = np.column_stack([out(s0, meas + np.eye(nm)[j]) - u0 for j in range(nm)])
-    Ad = np.column_stack([upd(s0 + np.eye(ns)[j], meas, ua) - x0 for j in range(ns)])
-    Bm = np.column_stack([upd(s0, meas + np.eye(nm)[j], ua) - x0 for j in range(nm)])
-    Bu = np.column_stack([upd(s0, meas, ua + np.eye(nu)[j]) - x0 for j in range(nu)])
+    Cs = cols([out(s0 + np.eye(ns)[j], meas) - u0 for j in range(ns)], nu)
+    Dm = cols([out(s0, meas + np.eye(nm)[j]) - u0 for j in range(nm)], nu)
+    Ad = cols([upd(s0 + np.eye(ns)[j], meas, ua) - x0 for j in range(ns)], ns)
+    Bm = cols([upd(s0, meas + np.eye(nm)[j], ua) - x0 for j in range(nm)], ns)
+    Bu = cols([upd(s0, meas, ua + np.eye(nu)[j]) - x0 for j in range(nu)], ns)
     return Cs, Dm, Ad, Bm, Bu
 
 
@@ -138,7 +140,7 @@ def _loop_polynomial(d, tmp_path):
 def _target(d):
     poles = [p for ps in d.outer_requested for p in ps] + \
             [p for ps in d.observer_requested for p in ps]
-    if not d.observer_requested:        # a measured UDE: its filter poles
+    if d.uses_ude and not d.observer_requested:        # a measured UDE: its filter poles
         poles += [-1.0 / tau for tau, k in zip(d.tau, d.order) for _ in range(k)]
     return np.real(np.poly(np.exp(np.array(poles, complex) * d.sample_time)))
 
@@ -158,6 +160,9 @@ CASES = {
                                  "ude": {"tau": 0.02}}),
     "spring-iol_udem-order2": (spring, {"structure": "iol_udem", "outer": {"poles": [-8.0, -10.0]},
                                         "ude": {"tau": 0.02, "order": 2}}),
+    "di-iol": (double_integrator, {"structure": "iol", "outer": {"poles": [-10.0, -12.0]}}),
+    "di-iol_ude-order2": (double_integrator, {"structure": "iol_ude", "outer": {"poles": [-10.0, -12.0]},
+                                              "ude": {"tau": 0.02, "order": 2}}),
     "carts-iol_udem": (carts, {"structure": "iol_udem", "outer": {"poles": [-6.0, -7.0]},
                                "ude": {"tau": 0.03}}),
     "di-predictive": (double_integrator, {"outer": {"poles": [-10.0, -10.0]},

@@ -585,3 +585,76 @@ def implemented_s_plane(design, i: int) -> tuple:
     M = _error_matrix(_floats(Phi), np.array([float(v) for v in design.L[i]]),
                       design.observer_form)
     return s_plane_of(M, T)
+
+
+_INVERSION: dict = {}
+
+
+def _inversion_jacobians(design) -> tuple:
+    """``(J_xi, J_w, B_0x)`` at the operating point: the Jacobians of the output
+    derivatives ``xi(x)`` and of ``w = a(x) + B(x) u_0`` (``u_0 = -B(x_0)^-1 a(x_0)``, the
+    controller's own at rest), and ``B(x_0)``; cached per design."""
+    hit = _INVERSION.get(id(design))
+    if hit is not None and hit[0] is design:
+        return hit[1]
+    an = design.analysis
+    plant = an.plant
+    m = plant.m
+    x0 = dict(zip(plant.states, [sp.Float(v) for v in plant.operating_point]))
+    exprs = an.xi.concat(an.a).concat(an.b).inline()
+    nx = len(an.xi)
+    xi = sp.Matrix(exprs[:nx])
+    a = sp.Matrix(exprs[nx:nx + m])
+    Bx = sp.Matrix(m, m, list(exprs[nx + m:]))
+    B0x = np.array(Bx.xreplace(x0).evalf(30).tolist(), float)
+    u0 = -np.linalg.solve(B0x, np.array(a.xreplace(x0).evalf(30).tolist(), float).reshape(m))
+    X = sp.Matrix(plant.states)
+    w = a + Bx * sp.Matrix([sp.Float(v) for v in u0])
+    J_xi = np.array(xi.jacobian(X).xreplace(x0).evalf(30).tolist(), float)
+    J_w = np.array(w.jacobian(X).xreplace(x0).evalf(30).tolist(), float)
+    out = (J_xi, J_w, B0x)
+    _INVERSION.clear()
+    _INVERSION[id(design)] = (design, out)
+    return out
+
+
+def inversion_linear_controller(design, T: float, *, with_ude: bool):
+    """:func:`eso_linear_controller` for ``iol`` / ``iol_ude`` (the inverted model's chain,
+    ``a_bar = 0``; measured states), linearised at the operating point."""
+    an = design.analysis
+    lams = an.relative_degree
+    m = design.plant.m
+    n = design.plant.n
+    J_xi, J_w, B0x = _inversion_jacobians(design)
+    Binv = np.linalg.inv(B0x)
+    order = design.order if with_ude else (0,) * m
+    ns = sum(order)
+    nr = sum(lam + 1 for lam in lams)
+    Ad, Bmd, Bud = np.zeros((ns, ns)), np.zeros((ns, n)), np.zeros((ns, m))
+    Gs, Gm, Gr = np.zeros((m, ns)), np.zeros((m, n)), np.zeros((m, nr))
+    so = xo = ro = 0
+    for i, lam in enumerate(lams):
+        k = int(order[i])
+        kind = "measured" if with_ude else "outer"
+        ch = channel_design([0.0] * lam, T, outer=design.outer_requested[i], kind=kind,
+                            tau=design.tau[i] if with_ude else None, order=max(k, 1),
+                            numeric=True)
+        K = np.array([float(v) for v in ch["K"]])
+        Jx = J_xi[xo:xo + lam]                     # this output's derivatives
+        Gm[i] = -K @ Jx - J_w[i]
+        Gr[i, ro:ro + lam] = K
+        Gr[i, ro + lam] = 1.0
+        if k:
+            Phi, Gam = _floats(ch["Phi"]), _floats(ch["Gamma"]).reshape(-1)
+            g = np.array([float(v) for v in ch["g"]])
+            c = np.array([float(v) for v in ch["c"]])
+            Mf = Phi[lam:, lam:] - np.outer(g, c)
+            Em = np.outer(g, Jx[lam - 1])          # delta_hat = sigma + Em x
+            ss = slice(so, so + k)
+            Ad[ss, ss] = Mf
+            Bmd[ss] = Mf @ Em - np.outer(g, Phi[lam - 1, :lam] @ Jx + Gam[lam - 1] * J_w[i])
+            Bud[ss] = np.outer(-g * Gam[lam - 1], B0x[i])
+            Gs[i, so] = -1.0
+            Gm[i] -= Em[0]
+        so, xo, ro = so + k, xo + lam, ro + lam + 1
+    return _pseudo(design, T, Ad, Bmd, Bud, Binv @ Gs, Binv @ Gm, Binv @ Gr)

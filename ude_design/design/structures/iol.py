@@ -33,10 +33,12 @@ def measured_estimator(req: EstimatorRequest) -> Estimator:
 
 
 def build_model_inversion(analysis, *, structure: str, m_gains, tau, order, realisation: str,
-                          with_ude: bool):
+                          with_ude: bool, discrete=None, sample_time=None):
     """``iol`` / ``iol_ude``: ``u = B(x)^-1 (v - a(x) - d_hat)`` with measured states.
 
-    ``iol_ude``'s UDE (eqs. 10-18): ``xi' = a_i(x) + (B(x) u_applied)_i + d_hat``.
+    ``iol_ude``'s UDE (eqs. 10-18): ``xi' = a_i(x) + (B(x) u_applied)_i + d_hat``;
+    ``discrete``: the exact discrete design (:mod:`ude_design.design.exact`), the UDE
+    filter on the sampled chain of the inverted model with ``w = a(x) + B(x) u_applied``.
     """
     b = Builder(analysis, m_gains=m_gains, realisation=realisation)
     plant = analysis.plant
@@ -61,9 +63,19 @@ def build_model_inversion(analysis, *, structure: str, m_gains, tau, order, real
     v = [b.outer(i, ybars[i]) for i in range(m)]
     sdot, init, state_doc = [], [], []
     uses_meas_last = False
+    x_next = None
+    if discrete is not None:
+        x_next = []
     if not with_ude:
         s = ()
         d_list = [sp.Integer(0)] * m
+    elif discrete is not None:
+        from ..exact import discrete_measured_ude
+        Bua = Bx * sp.Matrix(b.ua)
+        s, d_list, x_next, init, state_doc = discrete_measured_ude(
+            b, ybars, [a_x[i] + Bua[i] for i in range(m)], [[0.0] * lam for lam in lams],
+            tau=tau, order=order, sample_time=sample_time)
+        uses_meas_last = True
     else:
         Bua = Bx * sp.Matrix(b.ua)
         s, d_list, sdot, init, state_doc = b.measured_ude(
@@ -77,7 +89,9 @@ def build_model_inversion(analysis, *, structure: str, m_gains, tau, order, real
     threshold = 1e-6 * abs(float(b_op.det())) if m > 1 else 1e-6 * abs(float(b_op[0, 0]))
     return b.finish(structure=structure, s=s, meas=meas, meas_doc=meas_doc, u=u, d_hat=d_list,
                     sdot=sdot, init=init, state_doc=state_doc, base=base, singular=det,
-                    threshold=threshold, uses_meas_last=uses_meas_last)
+                    threshold=threshold, uses_meas_last=uses_meas_last, x_next=x_next,
+                    sample_time=sample_time,
+                    d_states=range(len(s)) if x_next is not None else ())
 
 
 class Iol(Structure):
@@ -94,9 +108,16 @@ class Iol(Structure):
     def estimator(self, req):
         return measured_estimator(req)
 
-    def build(self, analysis, *, m_gains, L, tau, order, realisation, sample_time):
+    exact_design = True
+
+    def exact_linear_controller(self, design, T):
+        from ..exact import inversion_linear_controller
+        return inversion_linear_controller(design, T, with_ude=False)
+
+    def build(self, analysis, *, m_gains, L, tau, order, realisation, sample_time, discrete=None):
         return build_model_inversion(analysis, structure=self.name, m_gains=m_gains, tau=tau,
-                                     order=order, realisation=realisation, with_ude=False)
+                                     order=order, realisation=realisation, with_ude=False,
+                                     discrete=discrete, sample_time=sample_time)
 
     def eq36_block(self, design, i, Ac, mg, a):
         return Ac

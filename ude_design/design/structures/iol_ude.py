@@ -21,9 +21,16 @@ class IolUde(MeasuredUde):
     measures = "states"
     model = "iol"
 
-    def build(self, analysis, *, m_gains, L, tau, order, realisation, sample_time):
+    exact_design = True
+
+    def exact_linear_controller(self, design, T):
+        from ..exact import inversion_linear_controller
+        return inversion_linear_controller(design, T, with_ude=True)
+
+    def build(self, analysis, *, m_gains, L, tau, order, realisation, sample_time, discrete=None):
         return build_model_inversion(analysis, structure=self.name, m_gains=m_gains, tau=tau,
-                                     order=order, realisation=realisation, with_ude=True)
+                                     order=order, realisation=realisation, with_ude=True,
+                                     discrete=discrete, sample_time=sample_time)
 
     def eq37_difference(self, n_eq36, n_implemented):
         if n_eq36 != n_implemented:

@@ -15,7 +15,7 @@ achieved poles, the continuous controller model and its discrete step.
     known_linear = "jacobian"         # read by the analysis
     b0 = "nominal"                    # read by the analysis
     sample_time = 0.001
-    discretization = "exact"          # exact (default) | euler | tustin | zoh | rk4
+    discretization = "euler"          # euler | tustin | zoh | rk4 | exact
     observer_form = "current"         # current | predictive (observer structures)
     saturation = { min = -10.0, max = 10.0 }        # optional
 
@@ -23,8 +23,7 @@ achieved poles, the continuous controller model and its discrete step.
 tables, one per output in output order.
 
 Defaults: ``structure = "observer_iol_udem"``, ``outer = {settling_time = 1, damping
-= 0.8}``, ``order = 1``, ``sample_time = 0.001``, ``exact`` with the current observer
-form (``euler`` for ``iol_tdc``), no saturation. Without an
+= 0.8}``, ``order = 1``, ``sample_time = 0.001``, ``euler``, no saturation. Without an
 ``observer`` table the *implemented* estimator is placed: ``implemented_poles`` all at
 ``-w_o`` with ``w_o`` five times the fastest outer pole's magnitude (observer and UDE
 together, ``lambda + 1`` poles; ``tau`` follows). The paper's reading (eq. 37 places
@@ -149,11 +148,9 @@ class DesignSpec:
         ``{"tau": s, "order": 1..6, "realisation": "applied_input" | "paper"}`` (eqs. 15, 38).
     sample_time : float, default 0.001
         Controller sample time (s), 1e-8 to 1e8.
-    discretization : str, optional
+    discretization : str, default "euler"
         ``euler``, ``tustin``, ``zoh``, ``rk4`` (a continuous design emulated) or
         ``exact`` (designed on the sampled model, :mod:`ude_design.design.exact`).
-        Default (None): ``exact`` for every structure that has an exact design (all but
-        ``iol_tdc``, which is ``euler`` by definition).
     observer_form : str, optional
         ``current`` (the estimate corrected with ``y_k`` before ``u_k``) or
         ``predictive``; observer structures only. Default: ``current`` with
@@ -185,7 +182,7 @@ class DesignSpec:
     observer: object = None
     ude: object = None
     sample_time: float = 0.001
-    discretization: object = None   # None: exact where the structure has it, else euler
+    discretization: str = "euler"
     saturation: object = None
     checks: object = None
     allow_unstable: bool = False
@@ -487,21 +484,17 @@ def design(analysis: Analysis, spec: DesignSpec | None = None) -> Design:
         raise DesignError(f"b0 = {B0.tolist()} is singular; give [design].b0 explicitly")
     T = limits.check_time(spec.sample_time, "[design].sample_time")
     limits.check_sampling(analysis, T)
-    method = spec.discretization
-    if method is None:
-        # the default: designed on the sampled model where the structure has that
-        method = "exact" if structure.exact_design else "euler"
-    elif method not in METHODS:
+    if spec.discretization not in METHODS:
         raise DesignError(f"[design].discretization {spec.discretization!r} is not one of "
                           f"{', '.join(METHODS)}")
     structure.check_design(spec, analysis)
-    exact = method == "exact"
+    exact = spec.discretization == "exact"
     if exact and not structure.exact_design:
         with_exact = [n for n in structures.names() if structures.get(n).exact_design]
         raise DesignError(f"[design].discretization = \"exact\" is not available for "
                           f"{spec.structure} (it has an exact discrete design for "
                           f"{', '.join(with_exact)}); choose euler, tustin, zoh or rk4")
-    form = _observer_form(spec, structure, method)
+    form = _observer_form(spec, structure)
     with _named_option(spec, "outer", m):
         outer_specs = _per_channel(spec.outer, m, "outer")
     with _named_option(spec, "observer", m):
@@ -563,7 +556,7 @@ def design(analysis: Analysis, spec: DesignSpec | None = None) -> Design:
                 analysis=analysis, i=i, lam=lam, a_bar=tuple(analysis.ude_form.a_bar[i]),
                 observer=ob, tau=u.get("tau"), order=order, outer_poles=tuple(out_req[i]),
                 sample_time=T, allow_unstable=spec.allow_unstable, where=where_o,
-                where_ude=where, warn=warn, discretization=method, form=form))
+                where_ude=where, warn=warn, discretization=spec.discretization, form=form))
         implemented.append(bool(est.implemented))
         if structure.observer_keys:
             Ls.append(est.L)
@@ -594,7 +587,7 @@ def design(analysis: Analysis, spec: DesignSpec | None = None) -> Design:
         analysis=analysis, spec=spec, structure=spec.structure,
         m=tuple(tuple(g) for g in m_gains), L=tuple(tuple(g) for g in Ls),
         tau=tuple(taus), order=tuple(orders), realisation=realisation,
-        sample_time=T, discretization=method, saturation=saturation,
+        sample_time=T, discretization=spec.discretization, saturation=saturation,
         outer_requested=tuple(out_req), outer_achieved=tuple(out_ach),
         observer_requested=tuple(obs_req), observer_achieved=tuple(obs_ach),
         controller=controller, warnings=tuple(warn), checks=checks,
@@ -603,13 +596,13 @@ def design(analysis: Analysis, spec: DesignSpec | None = None) -> Design:
     )
 
 
-def _observer_form(spec: DesignSpec, structure, method: str) -> str | None:
+def _observer_form(spec: DesignSpec, structure) -> str | None:
     """``[design].observer_form`` validated; its default (None without an observer)."""
     form = spec.observer_form
     if form is None:
         if not structure.observer:
             return None
-        return "current" if method == "exact" else "predictive"
+        return "current" if spec.discretization == "exact" else "predictive"
     from .exact import FORMS
     if form not in FORMS:
         raise DesignError(f"[design].observer_form {form!r} is not one of {', '.join(FORMS)}")
@@ -617,10 +610,10 @@ def _observer_form(spec: DesignSpec, structure, method: str) -> str | None:
         with_obs = [n for n in structures.names() if structures.get(n).observer]
         raise DesignError(f"[design].observer_form applies to the observer structures "
                           f"({', '.join(with_obs)}); {spec.structure} has no observer")
-    if form == "current" and method != "exact":
+    if form == "current" and spec.discretization != "exact":
         raise DesignError(f"[design].observer_form = \"current\" needs discretization = "
                           f"\"exact\" (the current form corrects with y_k through the discrete "
-                          f"observer's gain; {method} emulates the continuous observer, "
+                          f"observer's gain; {spec.discretization} emulates the continuous observer, "
                           "whose form is predictive)")
     return form
 

@@ -46,7 +46,7 @@ from scipy.optimize import linear_sum_assignment
 from ..errors import DesignError, require
 from ..model.analysis import UdeDesignWarning
 from . import structures
-from .discretize import EMULATIONS, expm_small, numeric_pair
+from .discretize import METHODS, expm_small, numeric_pair
 from .equilibrium import ControllerFunctions, loop_equilibrium
 from .linear import (closed_loop, linear_controller, linear_controller_at, linear_plant,
                      linear_plant_at)
@@ -880,11 +880,6 @@ def analyze_stability(design) -> Stability:
             why = (f"the exact discrete design of {design.structure} is a discrete-time "
                    "controller (designed on the sampled model): only its sampled sets are "
                    "defined, not the continuous-time ones")
-            if design.spec.discretization is None:
-                form = f", {design.observer_form} observer form" if design.observer_form else ""
-                notes.append(f"discretization not stated: exact{form}, the default (the "
-                             "requested poles placed on the sampled model); discretization = "
-                             "\"euler\" gives the continuous design emulated, as before")
         for key in ("implemented", "implemented_nominal_plant", "implemented_true_plant"):
             not_defined[key] = why
         not_defined.setdefault("paper_eq36", why)
@@ -918,7 +913,7 @@ def analyze_stability(design) -> Stability:
                          f"{max_T[design.discretization]:.4g} s")
     else:
         max_T = {m: _max_stable_T(ctrl_nom, p_nom, m, stable["implemented_nominal_plant"])
-                 for m in EMULATIONS}
+                 for m in METHODS}
         rec = (_recommended(ctrl_nom, p_nom, e_nom, design.discretization)
                if stable["implemented_nominal_plant"] else None)
 

@@ -91,7 +91,7 @@ class IolTdc(Structure):
         return Estimator()
 
     def check_design(self, spec, analysis):
-        if spec.discretization not in (None, "euler"):
+        if spec.discretization != "euler":
             raise DesignError(
                 f"[design].discretization {spec.discretization!r} does not apply to iol_tdc: "
                 "time-delay control is defined in discrete time (its update is the sampled map "

@@ -139,7 +139,10 @@ def _pair_float(a_bar, T: float, ext: int) -> tuple:
     aug = np.zeros((n + 1, n + 1))
     aug[:n, :n] = np.array(A.tolist(), float) * T
     aug[:n, n] = np.array(B.tolist(), float).reshape(n) * T
-    E = expm_small(aug)
+    with np.errstate(over="ignore", invalid="ignore"):
+        E = expm_small(aug)
+    if not np.all(np.isfinite(E)):
+        raise DesignError("the sampled chain overflows double precision at this sample time")
     return mpmath.matrix(E[:n, :n].tolist()), mpmath.matrix(E[:n, n].reshape(n, 1).tolist())
 
 
@@ -189,7 +192,7 @@ def ackermann(Phi, Gam, coeffs):
     en[n - 1, 0] = 1
     try:
         x = mpmath.lu_solve(W.T, en)        # x^T = e_n^T W^-1
-    except ZeroDivisionError:
+    except (ZeroDivisionError, TypeError):     # a zero (or, in mpmath, a NaN) pivot
         raise DesignError("the sampled pair is numerically not controllable (observable) at "
                           "this sample time: its modes are lost in the hold; choose another "
                           "sample time") from None

@@ -46,7 +46,7 @@ from scipy.optimize import linear_sum_assignment
 from ..errors import DesignError, require
 from ..model.analysis import UdeDesignWarning
 from . import structures
-from .discretize import METHODS, expm_small, numeric_pair
+from .discretize import EMULATIONS, expm_small, numeric_pair
 from .equilibrium import ControllerFunctions, loop_equilibrium
 from .linear import (closed_loop, linear_controller, linear_controller_at, linear_plant,
                      linear_plant_at)
@@ -913,7 +913,7 @@ def analyze_stability(design) -> Stability:
                          f"{max_T[design.discretization]:.4g} s")
     else:
         max_T = {m: _max_stable_T(ctrl_nom, p_nom, m, stable["implemented_nominal_plant"])
-                 for m in METHODS}
+                 for m in EMULATIONS}
         rec = (_recommended(ctrl_nom, p_nom, e_nom, design.discretization)
                if stable["implemented_nominal_plant"] else None)
 

@@ -367,3 +367,35 @@ def test_command_line_options(capsys):
     out = capsys.readouterr().out
     assert "exact" in out.splitlines()[0]
     assert "discrete ESO gains L = " in out and "predictive form" in out
+
+
+@needs_cc
+@pytest.mark.parametrize("T", [0.001, 0.005])
+def test_float_builds_pass_the_float_adequacy_check(T):
+    """The float library of an exact design replays the PIL sequence within the bounds."""
+    from ude_design.verify.host import float_adequacy
+    d = _design(spring(), structure=ESO, sample_time=T, discretization="exact",
+                outer={"poles": [-8.0, -10.0]}, observer={"bandwidth": 60.0})
+    ok, reason = float_adequacy(d)
+    assert ok and not reason, reason
+
+
+@needs_cc
+@pytest.mark.parametrize("form", ["current", "predictive"])
+def test_a_bad_measurement_predicts_without_correction(tmp_path, form):
+    """With a non-finite measurement the estimate is not corrected: ``update`` advances
+    ``zp`` by the ZOH model alone, ``Phi zp + Gamma b0 u_applied``."""
+    T = 0.002
+    d = _design(double_integrator(), structure=ESO, sample_time=T, discretization="exact",
+                outer={"poles": [-10.0, -10.0]}, observer={"bandwidth": 100.0}, observer_form=form)
+    write_library(generate_library(d, "double"), tmp_path / "lib")
+    ctl = load_controller(tmp_path / "lib")
+    ctl.init([0.1])
+    s0 = np.array([0.1, -0.3, 0.7])
+    ua = np.array([0.4])
+    ctl.set_x(s0)
+    rc = ctl.update([np.nan], np.zeros(3), ua)
+    assert rc & 1                                   # ERR_MEAS
+    Ae = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]])
+    Phi, Gam = _zoh(Ae, np.array([[0.0], [0.75], [0.0]]), T)
+    assert np.allclose(ctl.x, Phi @ s0 + Gam[:, 0] * ua[0], rtol=0, atol=1e-12)

@@ -267,7 +267,7 @@ def _channel_design(a_bar, T, *, outer, kind, form, observer, tau, order, numeri
             out["m"] = [K[j] - _mpf(a_bar[j]) for j in range(lam)]
         if kind in ("eso", "implemented"):
             out["L"] = _observer(Phi, observer, T, form)
-            if kind == "implemented":
+            if kind == "implemented" and not numeric:      # the scans need L alone
                 L = out["L"]
                 c = Phi[lam - 1, lam]
                 beta = 1 - L[lam] / L[lam - 1] * c if L[lam - 1] != 0 else mpmath.mpf(-1)

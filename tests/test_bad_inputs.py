@@ -212,7 +212,7 @@ COMMAND_LINES = [
     ("sample_time_word", ["design", "wing-rock", "--sample-time", "fast"], "not a number"),
     ("discretization", ["design", "wing-rock", "--discretization", "bogus"], "discretization"),
     ("discretization_case", ["design", "wing-rock", "--discretization=Euler"],
-     "--discretization must be one of euler, tustin, zoh, rk4, got 'Euler'"),
+     "--discretization must be one of euler, tustin, zoh, rk4, exact, got 'Euler'"),
     ("structure", ["design", "wing-rock", "--structure", "pid"], "structure"),
     ("structure_empty", ["design", "wing-rock", "--structure="], "--structure must be one of"),
     # x' = u (no observer in its [design], no plant mode): nothing to default the estimator from

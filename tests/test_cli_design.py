@@ -171,7 +171,7 @@ def test_bad_pole_list_exits_2_without_traceback():
     (["--observer-poles=-50"], "needs 2 poles"),
     (["--observer-poles=-50+5j,-50"], "conjugate"),
     (["--outer-poles=-1,-2,-3"], "needs 2 poles"),
-    (["--discretization=bilinear"], "--discretization must be one of euler, tustin, zoh, rk4, got 'bilinear'"),
+    (["--discretization=bilinear"], "--discretization must be one of euler, tustin, zoh, rk4, exact, got 'bilinear'"),
     (["--structure=pid"], "--structure must be one of iol, iol_ude, "),
     (["--tau=-0.01"], "--tau must be a positive number"),
     (["--tau=abc"], "--tau: 'abc' is not a number"),

@@ -399,3 +399,22 @@ def test_a_bad_measurement_predicts_without_correction(tmp_path, form):
     Ae = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]])
     Phi, Gam = _zoh(Ae, np.array([[0.0], [0.75], [0.0]]), T)
     assert np.allclose(ctl.x, Phi @ s0 + Gam[:, 0] * ua[0], rtol=0, atol=1e-12)
+
+
+def test_a_case_overrides_the_method_and_the_form(tmp_path):
+    """``discretization`` and ``observer_form`` of a ``[[simulation.cases]]`` entry design
+    that case exactly."""
+    from ude_design.design.load import design_of
+    from ude_design.model.plantfile import load_plant_file
+    from ude_design.sim.scenario import cases_from_table
+    text = (EXAMPLES / "two_tanks.toml").read_text() + (
+        '\n[[simulation.cases]]\nname = "exact"\ndiscretization = "exact"\n'
+        'observer_form = "predictive"\nstructure = "observer_iol_eso"\n')
+    path = tmp_path / "tanks.toml"
+    path.write_text(text)
+    pf = load_plant_file(path)
+    (case,) = [c for c in cases_from_table(pf.simulation, pf.plant) if c.name == "exact"]
+    assert case.overrides["observer_form"] == "predictive"
+    d = design_of(pf, **case.overrides)
+    assert (d.discretization, d.observer_form, d.structure) == ("exact", "predictive",
+                                                                "observer_iol_eso")

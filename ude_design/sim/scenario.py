@@ -63,7 +63,7 @@ _SIM_KEYS = {"duration", "substeps", "plant", "initial_state", "reference", "ref
 EXPECT = ("stable", "unstable")
 _CASE_KEYS = (_SIM_KEYS - {"cases"}) | {"name", "title", "structure", "observer_poles",
                                          "outer_poles", "tau", "sample_time", "discretization",
-                                         "implemented_poles"}
+                                         "implemented_poles", "observer_form"}
 
 
 @dataclass(frozen=True)
@@ -269,7 +269,7 @@ def default_perturbation(x0: float) -> float:
 
 def _overrides(case: Mapping, where: str) -> dict:
     out = {}
-    for key in ("structure", "tau", "sample_time", "discretization"):
+    for key in ("structure", "tau", "sample_time", "discretization", "observer_form"):
         if key in case:
             out[key] = case[key]
     for key in ("observer_poles", "outer_poles", "implemented_poles"):

@@ -149,6 +149,9 @@ ESO = "observer_iol_eso"
 CASES = {
     "di-current": (double_integrator, {"known_linear": "none", "outer": {"poles": [-10.0, -10.0]},
                                        "observer": {"bandwidth": 100.0}}),
+    "di-current-paper-realisation": (double_integrator, {"outer": {"poles": [-10.0, -10.0]},
+                                                         "observer": {"bandwidth": 100.0},
+                                                         "ude": {"realisation": "paper"}}),
     "spring-udem-implemented": (spring, {"structure": "observer_iol_udem",
                                          "outer": {"poles": [-8.0, -10.0]},
                                          "observer": {"implemented_poles": [-60.0, -70.0, -80.0]}}),

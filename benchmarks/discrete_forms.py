@@ -17,7 +17,11 @@ a zero-order hold, the controller by its own map), so they are exact for this
 linear plant. With ``--instructions`` it also counts each form's instructions per
 step on the emulated Cortex-M4F (float library, QEMU; needs the arm toolchain).
 
-    python benchmarks/discrete_forms.py [--out FILE] [--instructions]
+With ``--wing-rock`` the same for the paper's wing-rock design, simulated with the
+generated C on the nonlinear plant (a 10 deg setpoint step, and the roll-moment
+coefficient ``c1`` stepping from 5 to 10 at ``t = 2 s`` in the true plant).
+
+    python benchmarks/discrete_forms.py [--out FILE] [--wing-rock] [--instructions]
 """
 
 from __future__ import annotations
@@ -134,6 +138,77 @@ def instructions(T: float) -> dict:
     return out
 
 
+WING_ROCK_TRUE = """[plant.true]               # a roll-moment step of 5 at t = 2 s
+c1 = "5.0 + 2.5*(1 + tanh(500*(t - 2)))"
+"""
+
+
+def wing_rock_rows(periods=PERIODS) -> list:
+    """The paper's wing-rock design (observer -100 x 2, tau = 0.01, eq. 37's reading) with
+    each method: the sampled loop's poles and margins (nominal plant), and, simulated with
+    the generated C on the nonlinear plant, the overshoot of a 10 deg setpoint step and the
+    largest error after the roll-moment step ``c1: 5 -> 10`` at ``t = 2 s``."""
+    import tempfile
+    from ude_design.design.load import design_of
+    from ude_design.design.stability import analyze_stability, s_plane
+    from ude_design.model.plantfile import load_plant_file
+    from ude_design.sim.scenario import scenario_from_table
+    from ude_design.sim.simulate import simulate
+    text = (ROOT / "examples" / "wing_rock.toml").read_text()
+    head = text[:text.index("[plant.true]")]
+    design_part = text[text.index("[design]"):text.index("[simulation]")]
+    body = head + WING_ROCK_TRUE + "\n" + design_part
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="ude_forms_wr_") as tmp:
+        path = Path(tmp) / "wing_rock_step.toml"
+        path.write_text(body)
+        pf = load_plant_file(path)
+        sc = scenario_from_table({"duration": 4.0, "plant": "true", "substeps": 4,
+                                  "initial_state": {"phi": 0.0, "p": 0.0},
+                                  "reference": "10*deg", "reference_derivatives": "zero"},
+                                 pf.plant)
+        ref = float(np.deg2rad(10.0))
+        for T in periods:
+            for method, form in ROWS:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    kw = {"observer_form": form} if form else {}
+                    d = design_of(pf, sample_time=T, discretization=method, **kw)
+                    st = analyze_stability(d)
+                z = np.array(st.discrete_nominal_plant, complex)
+                r = {"T": T, "method": method, "form": form or "predictive",
+                     "poles": [[v.real, v.imag] for v in s_plane(z, T)],
+                     "stable": bool(np.max(np.abs(z)) < 1.0), "gain_margin_db": None,
+                     "phase_margin_deg": None, "overshoot": None, "disturbance_error": None}
+                if r["stable"]:
+                    mg = _margins_sampled(st.matrices["controller_nominal"],
+                                          st.matrices["plant_nominal"], T, d.discretization)
+                    res = simulate(d, sc)
+                    y, t = res.y[:res.completed, 0], res.t[:res.completed]
+                    if not res.diverged:
+                        r.update(overshoot=max(0.0, float(y[t < 2.0].max() - ref) / ref),
+                                 disturbance_error=float(np.max(np.abs(y[t >= 2.0] - ref))))
+                    r.update(gain_margin_db=mg["gain_db"], phase_margin_deg=mg["phase_deg"])
+                rows.append(r)
+    return rows
+
+
+def _print(rows, title: str) -> None:
+    print(title)
+    print(f"{'T (ms)':>6}  {'method':<18} {'GM (dB)':>8} {'PM (deg)':>8} {'overshoot':>9} "
+          f"{'dist. err':>9}  sampled poles (ln z / T)")
+    for r in rows:
+        label = r["method"] + (f" {r['form']}" if r["method"] == "exact" else "")
+        if not r["stable"]:
+            print(f"{r['T'] * 1e3:>6g}  {label:<18} {'unstable: margins are not defined':>37}  "
+                  f"{_poles_text(r['poles'])}")
+            continue
+        over = "diverged" if r["overshoot"] is None else f"{100 * r['overshoot']:.2f}%"
+        dist = "" if r["disturbance_error"] is None else f"{r['disturbance_error']:.3g}"
+        print(f"{r['T'] * 1e3:>6g}  {label:<18} {r['gain_margin_db']:>8.2f} "
+              f"{r['phase_margin_deg']:>8.2f} {over:>9} {dist:>9}  {_poles_text(r['poles'])}")
+
+
 def _poles_text(poles) -> str:
     vals = [complex(*p) for p in poles]
     parts = []
@@ -148,24 +223,21 @@ def _poles_text(poles) -> str:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "discrete_forms.json"))
+    ap.add_argument("--wing-rock", action="store_true",
+                    help="also the paper's wing-rock design (simulated with the generated C)")
     ap.add_argument("--instructions", action="store_true",
                     help="count instructions per step on the emulated M4F (arm toolchain)")
     args = ap.parse_args()
     rows = [row(T, m, f) for T in PERIODS for m, f in ROWS]
-    print("y'' = 0.75 u + w, observer_iol_eso, outer -10 x 2, ESO bandwidth 100, "
-          "known_linear = none; requested: -100 x 3, -10 x 2")
-    print(f"{'T (ms)':>6}  {'method':<18} {'GM (dB)':>8} {'PM (deg)':>8} {'overshoot':>9} "
-          f"{'dist. err':>9}  sampled poles (ln z / T)")
-    for r in rows:
-        label = r["method"] + (f" {r['form']}" if r["method"] == "exact" else "")
-        if not r["stable"]:
-            print(f"{r['T'] * 1e3:>6g}  {label:<18} {'unstable: margins are not defined':>37}  "
-                  f"{_poles_text(r['poles'])}")
-            continue
-        print(f"{r['T'] * 1e3:>6g}  {label:<18} {r['gain_margin_db']:>8.2f} "
-              f"{r['phase_margin_deg']:>8.2f} {100 * r['overshoot']:>8.2f}% "
-              f"{r['disturbance_error']:>9.3g}  {_poles_text(r['poles'])}")
+    _print(rows, "y'' = 0.75 u + w, observer_iol_eso, outer -10 x 2, ESO bandwidth 100, "
+           "known_linear = none; requested: -100 x 3, -10 x 2")
     result = {"case": "double integrator, b0 = 0.75", "rows": rows}
+    if args.wing_rock:
+        wr = wing_rock_rows()
+        print()
+        _print(wr, "wing-rock, the paper's design (observer -100 x 2, tau = 0.01, outer ts = 2 s, "
+               "zeta = 0.8); simulated: 10 deg step, c1 5 -> 10 at t = 2 s")
+        result["wing_rock"] = wr
     if args.instructions:
         result["instructions_T_1ms"] = instructions(0.001)
         ins = result["instructions_T_1ms"]

@@ -421,3 +421,16 @@ def test_a_case_overrides_the_method_and_the_form(tmp_path):
     d = design_of(pf, **case.overrides)
     assert (d.discretization, d.observer_form, d.structure) == ("exact", "predictive",
                                                                 "observer_iol_eso")
+
+
+def test_another_structure_drops_the_observer_form():
+    """``--structure`` of a structure without an observer drops the file's observer_form
+    (as it drops the observer table); given explicitly it is refused."""
+    spec = DesignSpec(structure=ESO, discretization="exact", observer_form="predictive")
+    assert spec.with_overrides(structure="iol_udem").observer_form is None
+    assert spec.with_overrides(structure="observer_iol_udem").observer_form == "predictive"
+    d = _design(double_integrator(), **vars(spec.with_overrides(structure="iol_udem")))
+    assert d.observer_form is None and d.discretization == "exact"
+    with pytest.raises(DesignError, match="observer_form applies to"):
+        _design(double_integrator(),
+                **vars(spec.with_overrides(structure="iol_udem", observer_form="current")))

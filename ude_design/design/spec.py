@@ -222,7 +222,8 @@ class DesignSpec:
         latter places observer and UDE together, ``lambda + 1`` poles; ``tau``
         follows from them, so a ``tau`` of the spec is dropped). ``structure``
         applies first: the observer table of another kind of observer is dropped,
-        and the ``ude`` keys the new structure does not read.
+        the ``ude`` keys the new structure does not read, and the ``observer_form``
+        of a structure without an observer.
 
         ``origin`` names where the overrides come from in messages about them
         (``"[[simulation.cases]] 'fig5'"`` gives ``... (set by [[simulation.cases]]
@@ -242,6 +243,10 @@ class DesignSpec:
             # reads (explicit overrides below still apply, and are checked by design())
             if not new.observer_keys or old is None or old.observer_keys != new.observer_keys:
                 spec = replace(spec, observer=None)
+            if not new.observer:
+                # the observer form of a structure without an observer (an explicit
+                # observer_form below still applies, and is refused by design())
+                spec = replace(spec, observer_form=None)
             if spec.ude is not None:
                 def keep(u):
                     return {k: v for k, v in (u or {}).items() if k in new.ude_keys} or None

@@ -59,6 +59,14 @@ def carts():
                                 "p2": "v2", "v2": "f2 - 2*p2 - 0.5*(p2 - p1) - 0.1*v2"})
 
 
+def mixed():
+    # outputs of relative degrees 2 and 1, coupled through B0 and the states
+    return make_plant("mixed", states=["p1", "v1", "p2"], inputs=["f1", "f2"],
+                      outputs=["p1", "p2"],
+                      dynamics={"p1": "v1", "v1": "f1 + 0.3*f2 - 2*p1 - 0.4*v1 + 0.2*p2",
+                                "p2": "0.5*f1 + f2 - p2 + 0.3*v1"})
+
+
 def _design(plant, known_linear="jacobian", **table):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -166,6 +174,16 @@ CASES = {
     "di-iol": (double_integrator, {"structure": "iol", "outer": {"poles": [-10.0, -12.0]}}),
     "di-iol_ude-order2": (double_integrator, {"structure": "iol_ude", "outer": {"poles": [-10.0, -12.0]},
                                               "ude": {"tau": 0.02, "order": 2}}),
+    "mixed-eso": (mixed, {"outer": [{"poles": [-6.0, -7.0]}, {"poles": [-5.0]}],
+                          "observer": [{"bandwidth": 60.0}, {"bandwidth": 40.0}]}),
+    "mixed-udem-implemented": (mixed, {"structure": "observer_iol_udem",
+                                       "outer": [{"poles": [-6.0, -7.0]}, {"poles": [-5.0]}],
+                                       "observer": [{"implemented_poles": [-50.0] * 3},
+                                                    {"implemented_poles": [-40.0, -45.0]}],
+                                       "observer_form": "predictive"}),
+    "mixed-iol_udem": (mixed, {"structure": "iol_udem",
+                               "outer": [{"poles": [-6.0, -7.0]}, {"poles": [-5.0]}],
+                               "ude": [{"tau": 0.02, "order": 2}, {"tau": 0.03}]}),
     "carts-iol_udem": (carts, {"structure": "iol_udem", "outer": {"poles": [-6.0, -7.0]},
                                "ude": {"tau": 0.03}}),
     "di-predictive": (double_integrator, {"outer": {"poles": [-10.0, -10.0]},
@@ -209,34 +227,47 @@ def test_two_tanks_per_channel(tmp_path, structure):
 
 
 @needs_cc
+@pytest.mark.parametrize("order", [1, 2])
 @pytest.mark.parametrize("form", ["current", "predictive"])
-def test_observer_and_ude_in_the_papers_meaning(tmp_path, form):
+def test_observer_and_ude_in_the_papers_meaning(tmp_path, form, order):
     """``observer_iol_udem`` with explicit observer poles and tau: the observer alone at
-    exp(p T), the UDE filter (on the observer's estimates) at exp(-T/tau); the loop the C
-    closes has the outer poles and the implemented estimator's, which is not the product
-    of the two (as in continuous time)."""
+    exp(p T), the UDE filter (on the observer's estimates) at exp(-T/tau), k-fold; the loop
+    the C closes has the outer poles and the implemented estimator's, which is not the
+    product of the two (as in continuous time)."""
     T, tau = 0.002, 0.02
     d = _design(spring(), structure="observer_iol_udem", sample_time=T, discretization="exact",
                 outer={"poles": [-8.0, -10.0]}, observer={"poles": [-60.0, -60.0]},
-                ude={"tau": tau}, observer_form=form)
+                ude={"tau": tau, "order": order}, observer_form=form)
     a = np.array(d.analysis.ude_form.a_bar[0], float)
-    Ae = np.array([[0.0, 1.0, 0.0], [a[0], a[1], 1.0], [0.0, 0.0, 0.0]])
-    Phi, _ = _zoh(Ae, np.array([[0.0], [1.0], [0.0]]), T)
+    n = 2 + order                       # y, y', d, d' (order 2)
+    Ae = np.zeros((n, n))
+    Ae[0, 1] = 1.0
+    Ae[1, :2] = a
+    Ae[1, 2] = 1.0
+    for j in range(2, n - 1):
+        Ae[j, j + 1] = 1.0
+    B = np.zeros((n, 1))
+    B[1, 0] = 1.0
+    Phi, _ = _zoh(Ae, B, T)
     L = np.array(d.L[0], float)
+    assert L.shape == (n,)
     C = np.array([1.0, 0.0])
     Pp = Phi[:2, :2]
     obs = Pp - np.outer(L[:2], C @ Pp if form == "current" else C)
     assert np.allclose(np.real(np.poly(obs)), np.poly([np.exp(-60.0 * T)] * 2), rtol=0, atol=1e-12)
-    g = L[2] / L[1]
-    assert abs((1.0 - g * Phi[1, 2]) - np.exp(-T / tau)) < 1e-12
-    Ce = np.array([1.0, 0.0, 0.0])
+    g = L[2:] / L[1]                    # the UDE's gain on the observer's innovation
+    filt = Phi[2:, 2:] - np.outer(g, Phi[1, 2:])
+    assert np.allclose(np.real(np.poly(filt)), np.poly([np.exp(-T / tau)] * order), rtol=0,
+                       atol=1e-12)
+    Ce = np.zeros(n)
+    Ce[0] = 1.0
     est = Phi - np.outer(L, Ce @ Phi if form == "current" else Ce)
     want = np.real(np.polymul(np.poly(np.exp(np.array([-8.0, -10.0]) * T)), np.poly(est)))
     got = _loop_polynomial(d, tmp_path)
     assert np.max(np.abs(got - want)) < 1e-9 * np.max(np.abs(want))
     # not the product eq. 37 would give
     naive = np.real(np.polymul(np.poly(np.exp(np.array([-8.0, -10.0, -60.0, -60.0]) * T)),
-                               [1.0, -np.exp(-T / tau)]))
+                               np.poly([np.exp(-T / tau)] * order)))
     assert np.max(np.abs(got - naive)) > 1e-6
 
 

@@ -47,7 +47,7 @@ from scipy.optimize import linear_sum_assignment
 from ..errors import DesignError, require
 from ..model.analysis import UdeDesignWarning
 from . import structures
-from .discretize import METHODS, expm_scaled, numeric_pair
+from .discretize import EMULATIONS, expm_scaled, numeric_pair
 from .equilibrium import ControllerFunctions, LoopPoint, loop_equilibrium
 
 if TYPE_CHECKING:
@@ -220,9 +220,12 @@ def paper_eq36_matrix(design) -> np.ndarray | None:
     numpy.ndarray or None
         None for a structure the paper's eq. 36 does not describe (``observer_iol_eso``,
         ``iol_tdc``): each structure gives its own block
-        (:meth:`~ude_design.design.structures.base.Structure.eq36_block`).
+        (:meth:`~ude_design.design.structures.base.Structure.eq36_block`), and for an
+        exact discrete design (eq. 36 is the continuous-time loop).
     """
     st = structures.of(design)
+    if getattr(design, "discretization", None) == "exact":
+        return None
     blocks = []
     for i, lam in enumerate(design.analysis.relative_degree):
         mg = [float(v) for v in design.m[i]]
@@ -334,21 +337,29 @@ def _per_decade(lo: float, hi: float, per: int) -> np.ndarray:
 
 
 def _max_stable_T(ctrl, plant, method: str, continuous_stable: bool | None,
-                  rates=None) -> float:
+                  rates=None, per_decade: int = 20) -> float:
     """The largest stable sample time of ``method`` (``ctrl``: a controller, or a function
     of ``T`` giving the controller at that sample time, for discrete-native structures).
 
-    Searched from ``1e-4 / w_hi`` to ``1e4 / w_lo`` (``rates``, :func:`loop_rates`)."""
+    Searched from ``1e-4 / w_hi`` to ``1e4 / w_lo`` (``rates``, :func:`loop_rates`),
+    ``per_decade`` points a decade, then bisected."""
     if not continuous_stable:
         return 0.0
     at = ctrl if callable(ctrl) else (lambda T: ctrl)
     if rates is None:
         rates = loop_rates(None if callable(ctrl) else ctrl, plant)
     w_lo, w_hi = rates
-    grid = _per_decade(1e-4 / w_hi, 1e4 / w_lo, 20)
+
+    def rho_at(T):
+        try:
+            c = at(T)
+        except DesignError:             # an exact redesign refused there (aliasing modes)
+            return float("inf")
+        return _sampled_rho(c, plant, T, method)
+    grid = _per_decade(1e-4 / w_hi, 1e4 / w_lo, per_decade)
     last_ok = None
     for T in grid:
-        if _sampled_rho(at(T), plant, T, method) < 1.0 - 1e-12:
+        if rho_at(T) < 1.0 - 1e-12:
             last_ok = T
         else:
             break
@@ -359,7 +370,7 @@ def _max_stable_T(ctrl, plant, method: str, continuous_stable: bool | None,
     lo, hi = last_ok, T
     for _ in range(50):
         mid = np.sqrt(lo * hi)
-        if _sampled_rho(at(mid), plant, mid, method) < 1.0 - 1e-12:
+        if rho_at(mid) < 1.0 - 1e-12:
             lo = mid
         else:
             hi = mid
@@ -437,6 +448,36 @@ def _recommended(ctrl, plant, cont_eigs, method) -> float | None:
     w_lo, w_hi = loop_rates(ctrl, plant)
     for T in series_125(1e-4 / w_hi, 10.0 / w_lo):
         z = sampled_eigvals(ctrl, plant, T, method)
+        if not z.size or np.max(np.abs(z)) >= 1:
+            continue
+        if _matches(cont_eigs, z, T):
+            best = T
+    return best
+
+
+def _recommended_exact(design, at_T, plant) -> float | None:
+    """The recommended sample time of an exact discrete design: the largest of the 1-2-5
+    series at which the loop redesigned there matches (:func:`_matches`) the continuous-time
+    loop of the same design emulated (the same poles; the limit of the exact design as
+    ``T -> 0``), both with ``plant``."""
+    from dataclasses import replace
+    from .spec import design as make_design
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        cont = make_design(design.analysis, replace(design.spec, discretization="zoh",
+                                                    observer_form=None))
+    ctrl_c = linear_controller(cont)
+    cont_eigs = np.linalg.eigvals(closed_loop(ctrl_c, plant))
+    if not _is_stable(tuple(cont_eigs), False):
+        return None
+    best = None
+    w_lo, w_hi = loop_rates(ctrl_c, plant)
+    for T in series_125(1e-4 / w_hi, 10.0 / w_lo):
+        try:
+            ctrl = at_T(T)
+        except DesignError:
+            continue
+        z = sampled_eigvals(ctrl, plant, T, "exact")
         if not z.size or np.max(np.abs(z)) >= 1:
             continue
         if _matches(cont_eigs, z, T):
@@ -820,10 +861,17 @@ def _remedy(design, checks, margins) -> dict | None:
             warnings.simplefilter("ignore")
             alt = _design(design.analysis, alt_spec)
             point = loop_equilibrium(alt, "nominal")
-            ctrl, plant, cont, _ = _loop_sets(alt, point, ControllerFunctions(alt))
-            if not _is_stable(cont, False):
-                return None
-            alt_m = _margins(ctrl, plant)
+            ctrl, plant, cont, disc = _loop_sets(alt, point, ControllerFunctions(alt))
+            if structures.of(alt).discrete_native:
+                # an exact discrete design: its sampled loop is the one judged
+                if not _is_stable(disc, True):
+                    return None
+                alt_m = _margins_sampled(ctrl, plant, alt.sample_time, alt.discretization)
+                cont = s_plane(disc, alt.sample_time)
+            else:
+                if not _is_stable(cont, False):
+                    return None
+                alt_m = _margins(ctrl, plant)
     except Exception:  # noqa: BLE001 - a remedy that cannot be designed is no remedy
         return None
     alt_checks = _checks(alt, alt_m, cont)
@@ -900,9 +948,14 @@ def analyze_stability(design: Design) -> Stability:
     ctrl_nom, p_nom, e_nom, e_dnom = _loop_sets(design, nom_point, fns)
     true_point = loop_equilibrium(design, "true", ctrl=fns)
     ctrl_true, p_true, e_true, e_dtrue = _loop_sets(design, true_point, fns)
+    exact = design.discretization == "exact"
     if native:
         why = (f"{design.structure} is a discrete-time scheme: only its sampled sets are "
                "defined, not the continuous-time ones")
+        if exact:
+            why = (f"the exact discrete design of {design.structure} is a discrete-time "
+                   "controller (designed on the sampled model): only its sampled sets are "
+                   "defined, not the continuous-time ones")
         for key in ("implemented", "implemented_nominal_plant", "implemented_true_plant"):
             not_defined[key] = why
         not_defined.setdefault("paper_eq36", why)
@@ -919,15 +972,25 @@ def analyze_stability(design: Design) -> Stability:
     }
     if native:
         at_T = (lambda Ts: struct.linear_controller_at(design, Ts))
+        # an exact design is redesigned at each T searched: 10 points a decade, not 20
         max_T = {design.discretization: _max_stable_T(at_T, p_nom, design.discretization,
                                                       bool(stable["discrete_nominal_plant"]),
-                                                      rates=loop_rates(ctrl_nom, p_nom))}
+                                                      rates=loop_rates(ctrl_nom, p_nom),
+                                                      per_decade=10 if exact else 20)}
         rec = None
-        notes.append("recommended sample time: not defined (no continuous-time loop to match); "
-                     f"the largest stable sample time of the sampled loop is {max_T[design.discretization]:.4g} s")
+        if exact:
+            rec = _recommended_exact(design, at_T, p_nom) if stable["discrete_nominal_plant"] else None
+            notes.append("exact discrete design: the largest stable and the recommended sample "
+                         "time redesign the controller at each sample time (its gains depend on T); "
+                         "recommended: the loop's eigenvalues mapped back (ln z / T) within 10 % "
+                         "of the continuous-time design with the same poles")
+        else:
+            notes.append("recommended sample time: not defined (no continuous-time loop to match); "
+                         "the largest stable sample time of the sampled loop is "
+                         f"{max_T[design.discretization]:.4g} s")
     else:
         max_T = {m: _max_stable_T(ctrl_nom, p_nom, m, stable["implemented_nominal_plant"])
-                 for m in METHODS}
+                 for m in EMULATIONS}
         rec = (_recommended(ctrl_nom, p_nom, e_nom, design.discretization)
                if stable["implemented_nominal_plant"] else None)
 
@@ -975,8 +1038,8 @@ def analyze_stability(design: Design) -> Stability:
                   if stable["discrete_nominal_plant"] else [])
         interval = input_gain_interval(ctrl_nom, p_nom, T, design.discretization)
         notes.append("input gain ratio b/b0 for which the sampled nominal-plant loop is stable: "
-                     + _interval_text(interval) + " (time-delay control's condition at small T: "
-                     "0 < b/b0 < 2)")
+                     + _interval_text(interval) + ("" if exact else " (time-delay control's "
+                                                   "condition at small T: 0 < b/b0 < 2)"))
     else:
         margins = _margins(ctrl_nom, p_nom)
         checks = _checks(design, margins, e_nom) if stable["implemented_nominal_plant"] else []

@@ -37,7 +37,7 @@ import sympy as sp
 
 from ...errors import DesignError
 from .base import (Estimator, Structure, check_stable_poles, default_bandwidth, eig_sorted,
-                   output_unit)
+                   output_doc, output_unit)
 from .observer_iol_udem import build_observer, eso_of_polynomial
 
 __all__ = ["ObserverIolEso", "eso_gains", "eso_matrix"]
@@ -118,15 +118,42 @@ class ObserverIolEso(Structure):
         tc = poly_from_poles(target)
         if tc[-1] == 0:
             raise DesignError(f"{where}: a pole at 0 leaves d unobserved (l_(lambda+1) = 0)")
+        if req.discretization == "exact":
+            # the discrete ESO of the form asked for, placed at exp(p T) (design/exact.py)
+            from ..exact import eso_design
+            l, achieved = eso_design([float(v) for v in a_bar], target, req.sample_time,
+                                     req.form, where)
+            return Estimator(L=l, requested=tuple(target), achieved=achieved, defaulted=defaulted,
+                             implemented=True)
         l = eso_gains(a_bar, tc)
         limits.check_placed_poles(target, _float_polynomial(a_bar, l), l, where)
         achieved = eig_sorted(eso_matrix(a_bar, l))
         return Estimator(L=l, requested=tuple(target), achieved=achieved, defaulted=defaulted,
                          implemented=True)
 
-    def build(self, analysis, *, m_gains, L, tau, order, realisation, sample_time):
+    exact_design = True
+
+    def exact_linear_controller(self, design, T):
+        from ..exact import eso_linear_controller
+        return eso_linear_controller(design, T)
+
+    def build(self, analysis, *, m_gains, L, tau, order, realisation, sample_time, discrete=None):
         plant = analysis.plant
         names = plant.output_names
+        if discrete is not None:
+            form = discrete["form"]
+            from ..exact import build_discrete_eso
+
+            def docs(i, form):
+                what = "predicted " if form == "current" else ""
+                lam = analysis.relative_degree[i]
+                du = output_unit(plant, i, lam)
+                return ([output_doc(plant, i, k, f"ESO {what}estimate of ") for k in range(lam)]
+                        + [f"ESO {what}extended state: estimate of d for {names[i]}"
+                           + (f" ({du})" if du else "")])
+            return build_discrete_eso(analysis, structure=self.name, m_gains=m_gains, L=L,
+                                      realisation=realisation, sample_time=sample_time, form=form,
+                                      ext=[1] * plant.m, docs=docs)
 
         def extension(i, lam):
             du = output_unit(plant, i, lam)
@@ -146,6 +173,16 @@ class ObserverIolEso(Structure):
         return {"bandwidth": float(w)}
 
     def eso_equivalent(self, design):
+        if design.discretization == "exact":
+            # a discrete ESO: its gains and the continuous poles it places at exp(p T)
+            out = []
+            for i, lam in enumerate(design.analysis.relative_degree):
+                req = design.observer_requested[i]
+                out.append({"gains": [float(v) for v in design.L[i]],
+                            "poles": [[z.real, z.imag] for z in req],
+                            "bandwidth": float(np.prod([abs(z) for z in req]) ** (1.0 / len(req))),
+                            "kind": f"discrete ESO of order lambda + 1, {design.observer_form} form"})
+            return out
         out = []
         for i, lam in enumerate(design.analysis.relative_degree):
             l = design.L[i]
@@ -165,9 +202,25 @@ class ObserverIolEso(Structure):
         return out
 
     def header_lines(self, design, gains):
+        if design.discretization == "exact":
+            err = "Phi - L C Phi" if design.observer_form == "current" else "Phi - L C"
+            return [f" *   discrete ESO gains L = {gains['L']} ({design.observer_form} form, order "
+                    f"lambda + 1; error dynamics {err} at exp(p T))",
+                    " *   designed on the ZOH model of the chain (exact); the outer feedback "
+                    "places exp(lambda T)"]
         return [f" *   ESO gains l = {gains['L']} (order lambda + 1; the extended state is d_hat)"]
 
     def text_lines(self, design, gains, fmt):
+        if design.discretization == "exact":
+            err = "Phi - L C Phi" if design.observer_form == "current" else "Phi - L C"
+            when = ("corrected with y_k before u_k" if design.observer_form == "current"
+                    else "u_k from the estimate predicted at k-1")
+            return [f"  discrete ESO gains L = {gains['L']}  ({design.observer_form} form: {when}; "
+                    f"{err} at exp(p T), p = {[fmt(p) for p in design.observer_requested]}; "
+                    f"placed, ln z / T: {[fmt(p) for p in design.observer_achieved]})",
+                    "  exact discrete design: ESO and outer feedback placed on the ZOH model of "
+                    "the chain (outer poles at exp(lambda T); m = K - a_bar, the feedback no "
+                    "longer cancels a_bar term by term)"]
         lines = [f"  ESO gains l = {gains['L']}  (poles of A_e - l C_e "
                  f"{[fmt(p) for p in design.observer_achieved]})"]
         for i, eq in enumerate(self.ude_equivalent(design)):

@@ -424,9 +424,12 @@ def test_tdc_pole_maps(tdc):
 
 
 def test_sample_time_paths_keep_eigenvalues_that_turn_complex(tmp_path):
-    """A loop whose sampled eigenvalues are real at the first sample time and complex at
-    later ones (a first-order plant, its estimator pair splitting as T grows): every
-    step of the paths is the spectrum computed directly, imaginary parts included."""
+    """A loop whose sampled spectrum holds a double root (a first-order plant, its
+    estimator pair at one point): rounding alone splits a k-fold root by about
+    eps**(1/k) times its scale, into two real roots or a complex pair depending on
+    the CPU and BLAS.  Every step of the paths is the spectrum computed directly,
+    compared through its characteristic polynomial (which a split does not move),
+    imaginary parts included; the pair stays within rounding of the double root."""
     from ude_design.report.polemap import sample_time_paths, tmax_loop
     path = tmp_path / "first.toml"
     path.write_text('name = "first"\n[plant]\nstates = ["x"]\ninputs = ["u"]\noutputs = ["x"]\n'
@@ -436,11 +439,27 @@ def test_sample_time_paths_keep_eigenvalues_that_turn_complex(tmp_path):
     T, Z = sample_time_paths(st, d.discretization, 1e-4, st.max_stable_sample_time[d.discretization],
                              steps=40, design=d)
     ctrl, plant = tmax_loop(st)
-    assert np.max(np.abs(Z[0].imag)) < 1e-9 < np.max(np.abs(Z.imag))
+    assert np.iscomplexobj(Z)
+    eps = np.finfo(float).eps
     for Tk, row in zip(T, Z):
-        direct = np.linalg.eigvals(discrete_closed_loop(ctrl, plant, float(Tk), d.discretization))
-        assert sorted(np.round(row, 9), key=lambda z: (z.real, z.imag)) == \
-            sorted(np.round(direct, 9), key=lambda z: (z.real, z.imag))
+        A = discrete_closed_loop(ctrl, plant, float(Tk), d.discretization)
+        direct = np.linalg.eigvals(A)
+        scale = max(1.0, np.linalg.norm(A, 2))
+        # coefficients of a polynomial from its roots: rounding of order eps * scale**n
+        assert np.allclose(np.poly(row), np.poly(direct), rtol=0, atol=1e3 * eps * scale ** len(row))
+        # the double root: split by rounding only, ~sqrt(eps) * scale (100x headroom)
+        assert np.max(np.abs(row.imag)) < 100 * np.sqrt(eps) * scale
+
+
+def test_track_keeps_imaginary_parts_when_a_real_spectrum_turns_complex():
+    """The step-to-step pairing of eigenvalues: a real spectrum (numpy gives a real
+    array when every eigenvalue is real) followed by a complex pair keeps the pair's
+    imaginary parts, each matched to the nearest previous eigenvalue."""
+    prev = np.array([0.5, 0.9, 0.8])                      # real dtype, as eigvals returns
+    new = np.array([0.85 - 0.1j, 0.85 + 0.1j, 0.5 + 0j])
+    out = polemap._track(prev, new)
+    assert out[0] == 0.5
+    assert {out[1], out[2]} == {0.85 + 0.1j, 0.85 - 0.1j}
 
 
 def test_slow_panel_holds_the_slow_group_and_arrows_stay_in_their_panel():

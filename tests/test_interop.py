@@ -11,6 +11,8 @@ from ude_design.pipeline import load_design
 from ude_design.sim.scenario import scenario_from_table, with_duration
 from ude_design.sim.simulate import simulate
 
+from spectra import assert_same_eigs
+
 
 @pytest.fixture(scope="module")
 def wing_rock():
@@ -49,5 +51,5 @@ def test_linear_loops_match_the_stability_analysis(wing_rock):
     loops = linear_loops(d)
     for key, expected in (("implemented", st.implemented),
                           ("implemented_true_plant", st.implemented_true_plant)):
-        poles = np.sort_complex(np.asarray(control.poles(loops[key]), complex))
-        assert np.allclose(poles, np.sort_complex(np.asarray(expected, complex)), atol=1e-6)
+        # observer and filter poles at -100 (double roots): within rounding of a repeated root
+        assert_same_eigs(control.poles(loops[key]), expected, rel=1e-8)

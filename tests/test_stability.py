@@ -26,6 +26,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 from scipy.optimize import brentq, linear_sum_assignment
+from spectra import assert_same_eigs
 
 from ude_design.model.analysis import UdeDesignWarning, analyze
 from ude_design.design.spec import DesignSpec, design
@@ -140,15 +141,6 @@ def assert_spectrum(eigs, coeffs, tol=1e-7):
     got = np.real(np.poly(np.asarray(eigs, complex) / R))
     want = coeffs / R ** np.arange(len(coeffs))
     assert np.max(np.abs(got - want)) < tol, (got, want)
-
-
-def assert_same_eigs(got, want, rel=1e-7):
-    got, want = np.asarray(got, complex), np.asarray(want, complex)
-    assert got.shape == want.shape
-    cost = np.abs(got[:, None] - want[None, :])
-    r, c = linear_sum_assignment(cost)
-    scale = max(1.0, float(np.max(np.abs(want))))
-    assert np.max(cost[r, c]) <= rel * scale, (sorted(got, key=abs), sorted(want, key=abs))
 
 
 def polymul(*ps):

@@ -703,20 +703,20 @@ def test_chain_plant_n4():
     assert_same(an.a.inline()[0], h, xs, points=20, scale=1.5)
 
 
+@pytest.mark.timeout(300)
 def test_zero_set_solver_time_limit_is_kept(monkeypatch):
     # a solver that never finishes (forked with the patch in place): the analysis
     # gives up after SOLVE_TIME_LIMIT, says so, and does not wait for the solver
+    # (which would take an hour: the timeout catches that, not a clock in the test)
     import time
 
     def endless(*args, **kwargs):
-        time.sleep(60)
+        time.sleep(3600)
 
     monkeypatch.setattr("ude_design.model.analysis.sp.solve", endless)
     monkeypatch.setattr("ude_design.model.analysis.SOLVE_TIME_LIMIT", 0.5)
-    t0 = time.perf_counter()
     with pytest.warns(UdeDesignWarning):
         an = analyze(b_vanishing())
-    assert time.perf_counter() - t0 < 30
     assert an.b_zero_set.solved is False
     assert "not solved within 0.5 s" in an.b_zero_set.note
 

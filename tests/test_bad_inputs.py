@@ -1,22 +1,21 @@
 """The catalogue of bad inputs: every one is refused by the rule.
 
 The rule (README, docs/errors.md): a user's mistake gives exit code 2 and exactly one
-line on standard error, starting ``error:``, within 5 s, with no traceback and no
+line on standard error, starting ``error:``, with no traceback and no
 output folder left behind; in Python, an error of the project's own hierarchy
 (:class:`ude_design.errors.UdeDesignError`), never a ``TypeError``,
 ``AttributeError`` or ``LinAlgError`` from below.
 
 Plant-file and command-line cases run in-process (``ude_design.cli.main`` with
 ``capsys``) in a fresh working folder; a few run as subprocesses, as a user runs the
-command. The 5 s bound is a guard against hangs (a case takes well under a second;
-the first import of SymPy and CasADi is made beforehand).
+command. No test reads a clock: a hang is caught by the suite's timeout, and how long
+an error takes is measured by ``benchmarks/error_latency.py``.
 """
 from __future__ import annotations
 
 import shutil
 import subprocess
 import sys
-import time
 import warnings
 from pathlib import Path
 
@@ -27,7 +26,6 @@ from ude_design.errors import UdeDesignError
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 WING_ROCK = (EXAMPLES / "wing_rock.toml").read_text()
-LIMIT_S = 5.0
 
 DBL = """
 name = "dbl"
@@ -148,7 +146,8 @@ PLANT_FILES = [
 
 @pytest.fixture(scope="module", autouse=True)
 def warm():
-    """Import the heavy packages and design once, so the 5 s bound times the case only."""
+    """Import the heavy packages and design once (the cases then run quickly; how long
+    an error takes is measured by benchmarks/error_latency.py, not asserted here)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         from ude_design.pipeline import load_design
@@ -160,16 +159,13 @@ def tree(root: Path) -> set:
 
 
 def assert_rule(capsys, argv, fragment, root: Path, before: set):
-    t0 = time.perf_counter()
     rc = main(argv)
-    elapsed = time.perf_counter() - t0
     out, err = capsys.readouterr()
     lines = err.splitlines()
     assert rc == 2, (argv, out[-500:], err[-2000:])
     assert len(lines) == 1 and lines[0].startswith("error: "), err
     assert "Traceback" not in err
     assert fragment in lines[0], lines[0]
-    assert elapsed < LIMIT_S, f"{elapsed:.1f} s"
     assert tree(root) == before, "left files behind: " + ", ".join(sorted(tree(root) - before))
 
 

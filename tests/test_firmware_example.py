@@ -40,15 +40,41 @@ def test_example_main_compiles_for_cortex_m4f(manifest, tmp_path):
                         "-o", str(tmp_path / (Path(src).stem + ".o"))], check=True, capture_output=True)
 
 
+# How a Makefile names the folder: as the README shows it (no trailing slash), with a
+# trailing slash, or not at all (the fragment finds its own folder).
+DIR_SPELLINGS = {"readme": lambda d: str(d), "trailing_slash": lambda d: f"{d}/", "unset": None}
+
+
+@pytest.mark.skipif(shutil.which("make") is None, reason="make not installed")
+@pytest.mark.parametrize("spelling", sorted(DIR_SPELLINGS))
 @pytest.mark.parametrize("manifest", LIBS, ids=lambda p: f"{p.parent.parent.name}-{p.parent.name}")
-def test_makefile_fragment_builds_the_library(manifest, tmp_path):
+def test_makefile_fragment_builds_the_library(manifest, spelling, tmp_path):
+    """The README's usage (``<NAME>_DIR := path/to/folder``, ``include
+    $(<NAME>_DIR)/<name>.mk``, ``SRCS += $(<NAME>_SRC)``): every source of
+    ``<NAME>_SRC`` compiles with the fragment's flags and links with example_main.c."""
     d = manifest.parent
     name = d.parent.name
     NAME = name.upper()
     mk = (d / f"{name}.mk").read_text()
     assert re.search(rf"^{NAME}_SRC :=", mk, re.M) and re.search(rf"^{NAME}_INC :=", mk, re.M)
+    spell = DIR_SPELLINGS[spelling]
+    head = (f"{NAME}_DIR := {spell(d)}\ninclude $({NAME}_DIR)/{name}.mk\n" if spell
+            else f"include {d}/{name}.mk\n")
     (tmp_path / "Makefile").write_text(
-        f"include {d}/{name}.mk\n"
-        f"lib.o: $({NAME}_SRC)\n\tgcc $({NAME}_CFLAGS) -Werror -I$({NAME}_INC) -c $< -o $@\n")
-    subprocess.run(["make", "-s", "-C", str(tmp_path), "lib.o"], check=True, capture_output=True)
-    assert (tmp_path / "lib.o").stat().st_size > 0
+        head +
+        f"SRCS   += $({NAME}_SRC) {d}/example_main.c\n"
+        f"CFLAGS += $({NAME}_CFLAGS) -Werror -I$({NAME}_INC) -O2\n"
+        "OBJS := $(notdir $(SRCS:.c=.o))\n"
+        "vpath %.c $(sort $(dir $(SRCS)))\n"
+        "firmware: $(OBJS)\n\tgcc $^ -o $@ -lm\n"
+        "%.o: %.c\n\tgcc $(CFLAGS) -c $< -o $@\n"
+        "print-srcs:\n\t@echo $(SRCS)\n")
+    proc = subprocess.run(["make", "-s", "-C", str(tmp_path), "firmware"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    srcs = subprocess.run(["make", "-s", "--no-print-directory", "-C", str(tmp_path), "print-srcs"],
+                          capture_output=True, text=True, check=True).stdout.split()
+    # both sources of the library, each an existing file
+    assert sorted(Path(s).name for s in srcs) == sorted([f"{name}.c", f"{name}_ref.c", "example_main.c"])
+    assert all(Path(s).is_file() for s in srcs), srcs
+    for obj in (f"{name}.o", f"{name}_ref.o", "example_main.o", "firmware"):
+        assert (tmp_path / obj).stat().st_size > 0

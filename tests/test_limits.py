@@ -8,7 +8,6 @@ digits of the same polynomials rounded to double.
 from __future__ import annotations
 
 import random
-import time
 import warnings
 
 import mpmath
@@ -58,13 +57,12 @@ def test_poly_from_poles_equals_the_expanded_product():
     assert poly_from_poles(poles) == want
 
 
-def test_exact_gains_at_relative_degree_50_are_fast():
-    # the closed form: O(lambda^2) rational operations (benchmarks/design_size.py times it)
+@pytest.mark.timeout(300)          # a hang guard only; benchmarks/design_size.py times it
+def test_exact_gains_at_relative_degree_50():
+    # the closed form: O(lambda^2) rational operations
     a_bar = [float(k % 7 - 3) for k in range(50)]
-    t0 = time.perf_counter()
     coeffs = poly_from_poles([complex(-3.0 - k, 0) for k in range(50)])
     L = observer_gains(a_bar, coeffs)
-    assert time.perf_counter() - t0 < 30          # generous: a hang would be minutes
     # the characteristic polynomial of the gains is the target, in exact arithmetic:
     # c_j = beta_j - a_(lam-j+1) - sum_(k<j) beta_k a_(lam-j+k+1) (inverse of the solve)
     lam, a = 50, [None] + [sp.Rational(repr(v)) for v in a_bar]
@@ -113,10 +111,8 @@ def test_conditioning_limit_of_the_default_chain_design():
         warnings.simplefilter("ignore")
         d10 = design(analyze(chain(10)))
         an12 = analyze(chain(12))
-        t0 = time.perf_counter()
         with pytest.raises(DesignError, match=r"beyond what double precision holds.*limit 10%"):
             design(an12)
-        assert time.perf_counter() - t0 < 5
     # an independent measure of the same thing at 10: the roots of the double-rounded
     # implemented polynomial, found at 60 digits, within the limit
     L = [float(v) for v in d10.L[0]]

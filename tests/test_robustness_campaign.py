@@ -155,8 +155,8 @@ def test_resume_after_sigint_ends_with_the_uninterrupted_records(big, tmp_path):
            "--workers", "2"]
     proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             start_new_session=True, text=True, preexec_fn=_ctrl_c_as_at_a_terminal)
-    deadline = time.time() + 120
-    while time.time() < deadline and not list((out / "checkpoint").glob("chunk-*.json")):
+    # until the first chunk is written (a hang is caught by the test's timeout)
+    while proc.poll() is None and not list((out / "checkpoint").glob("chunk-*.json")):
         time.sleep(0.01)
     os.killpg(proc.pid, signal.SIGINT)           # Ctrl-C: the whole process group
     _, err = proc.communicate(timeout=120)
@@ -312,8 +312,8 @@ def test_a_killed_worker_keeps_the_finished_chunks(big, tmp_path):
     cmd = [sys.executable, "-m", "ude_design.cli", "robustness", str(plant), "-o", str(out),
            "--workers", "2"]
     proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 120
-    while time.time() < deadline and not list((out / "checkpoint").glob("chunk-*.json")):
+    # until the first chunk is written (a hang is caught by the test's timeout)
+    while proc.poll() is None and not list((out / "checkpoint").glob("chunk-*.json")):
         time.sleep(0.01)
     kids = _children(proc.pid)
     assert kids

@@ -341,3 +341,44 @@ def test_sh_block_commands_run(block, tmp_path):
         proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=1200,
                               stdin=subprocess.DEVNULL, env=dict(os.environ, MPLBACKEND="Agg"))
         assert proc.returncode == 0, f"{argv}\n{proc.stdout[-2000:]}\n{proc.stderr[-2000:]}"
+
+
+# ------------------------------------------------------------------ names in the text
+DOC_TEXTS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")), ROOT / "codegen" / "target" / "README.md",
+             ROOT / "generated" / "README.md"]
+MODULE_PATH = re.compile(r"\bude_design/[\w/]+\.py\b|\b(?:model|design|codegen|target|sim|verify|report)/[\w/]+\.py\b")
+DOTTED = re.compile(r"\bude_design(?:\.[A-Za-z_]\w*)+")
+
+
+def test_module_paths_named_in_the_docs_exist():
+    """A path such as ``ude_design/sim/scenario.py`` (or ``sim/scenario.py``, under
+    ``ude_design/``) names a file of the repository."""
+    stale = [f"{p.relative_to(ROOT)}: {m}" for p in DOC_TEXTS for m in MODULE_PATH.findall(p.read_text())
+             if not (ROOT / m).exists() and not (ROOT / "ude_design" / m).exists()]
+    assert not stale, stale
+
+
+def _resolves(name: str) -> bool:
+    import importlib
+    parts = name.split(".")
+    for i in range(len(parts), 0, -1):
+        try:
+            obj = importlib.import_module(".".join(parts[:i]))
+        except ImportError:
+            continue
+        for attr in parts[i:]:
+            if not hasattr(obj, attr):
+                return False
+            obj = getattr(obj, attr)
+        return True
+    return False
+
+
+def test_dotted_names_in_docs_and_docstrings_resolve():
+    """``ude_design.x.y`` in the docs and in the package's own text (docstrings,
+    comments) is a module or an attribute that exists."""
+    texts = [*DOC_TEXTS, *sorted((ROOT / "ude_design").rglob("*.py"))]
+    stale = sorted({f"{p.relative_to(ROOT)}: {name}" for p in texts
+                    for name in (m.rstrip(".") for m in DOTTED.findall(p.read_text()))
+                    if not name.startswith("ude_design._") and not _resolves(name)})
+    assert not stale, stale

@@ -28,6 +28,7 @@ import scipy.linalg
 from scipy.optimize import brentq, linear_sum_assignment
 from spectra import assert_same_eigs
 
+from ude_design.errors import DesignError
 from ude_design.model.analysis import UdeDesignWarning, analyze
 from ude_design.design.spec import DesignSpec, design
 from ude_design.pipeline import load_design
@@ -962,6 +963,13 @@ def test_margins_observer_loop_built_here(wr, wr_ctrl):
 
 
 # ============================================================ python-control
+def test_state_space_of_an_unknown_loop_is_a_typed_error(wr):
+    d, _ = wr
+    with pytest.raises(DesignError, match=r"which='implemented_nominal_plant'.*valid: 'implemented', "
+                                          r"'implemented_true_plant', 'nominal'"):
+        state_space(d, "implemented_nominal_plant")
+
+
 @pytest.mark.parametrize("which", ["implemented", "implemented_true_plant"])
 def test_state_space_interop(wr, which):
     d, st = wr

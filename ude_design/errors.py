@@ -46,7 +46,7 @@ class ExpressionError(PlantFileError, PlantError):
     """An expression string is refused by the restricted parser.
 
     Both a plant-file error and a plant error: the same strings reach the parser
-    from a plant file and from :func:`ude_design.plant.make_plant`.
+    from a plant file and from :func:`ude_design.model.plant.make_plant`.
     """
 
 

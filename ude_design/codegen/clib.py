@@ -1,6 +1,6 @@
 """Compile a generated library on the host and drive it from Python (ctypes).
 
->>> from ude_design.clib import load_controller
+>>> from ude_design.codegen.clib import load_controller
 >>> ctl = load_controller("out/wing_rock")            # compiles if needed
 >>> ctl.init([0.1])
 0

@@ -1,8 +1,8 @@
 """The discrete controller-observer as CasADi ``Function`` objects (SX).
 
-Built from the SymPy expressions of :class:`~ude_design.discretize.DiscreteStep`
-through the one bridge, :mod:`ude_design.bridge`. Four kernels, each a
-straight-line SX algorithm that :mod:`ude_design.export` prints as C (and a
+Built from the SymPy expressions of :class:`~ude_design.design.discretize.DiscreteStep`
+through the one bridge, :mod:`ude_design.model.bridge`. Four kernels, each a
+straight-line SX algorithm that :mod:`ude_design.codegen.export` prints as C (and a
 fifth where a design needs it):
 
 ``init(meas0) -> x0``

@@ -1,6 +1,6 @@
 """The reference controller: the discrete step evaluated straight from SymPy.
 
-``sympy.lambdify`` (numpy) of the :class:`~ude_design.discretize.DiscreteStep`
+``sympy.lambdify`` (numpy) of the :class:`~ude_design.design.discretize.DiscreteStep`
 expressions, a path independent of CasADi and of the C printer. Used by the
 verification (step equivalence, closed loop) and by users' own checks. The
 functions are vectorised: every argument may be an array over samples (last axis).

@@ -3,7 +3,7 @@
 Every controller of :mod:`ude_design.design.controller` is affine in its own state:
 ``s' = A_c s + h(meas, ref, u_applied)`` with a constant ``A_c``. Over one sample
 the measurement, reference and applied input are held (the plant side is
-sampled separately, see :mod:`ude_design.stability`), so each method is a pair
+sampled separately, see :mod:`ude_design.design.stability`), so each method is a pair
 ``s_(k+1) = A_d s_k + B_d h_k``:
 
 ``euler``
@@ -133,7 +133,7 @@ from dataclasses import dataclass  # noqa: E402
 class DiscreteStep:
     """The sampled controller as SymPy expressions (the math of the generated C).
 
-    Symbols are those of the :class:`~ude_design.controller.ControllerModel`;
+    Symbols are those of the :class:`~ude_design.design.controller.ControllerModel`;
     ``base`` holds shared assignments. ``u`` is before saturation.
 
     Attributes

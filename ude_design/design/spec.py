@@ -1,6 +1,6 @@
 """Controller-observer design (eqs. 6, 15, 27-28, 38; MIMO section 6).
 
-:func:`design` turns an :class:`~ude_design.analysis.Analysis` and a
+:func:`design` turns an :class:`~ude_design.model.analysis.Analysis` and a
 :class:`DesignSpec` into a frozen :class:`Design`: exact gains, the requested and
 achieved poles, the continuous controller model and its discrete step.
 

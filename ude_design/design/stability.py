@@ -8,7 +8,7 @@
    linearised at the operating point (``t = 0``), where ``d`` may depend on the
    state (SRV02).
 3. ``discrete``: the sampled-data loop at the design's sample time: the
-   controller by its discretisation (:mod:`ude_design.discretize`), the plant
+   controller by its discretisation (:mod:`ude_design.design.discretize`), the plant
    (UDE form) sampled exactly (ZOH); ``u_k = kappa(s_k, y_k, r_k)`` held over the
    sample, ``s_(k+1) = Phi(s_k, y_k, r_k, u_k)``. Also the largest stable sample
    time of each method (searched from 1e-7 s upwards, up to 1e4 s) and the
@@ -1082,8 +1082,13 @@ def state_space(design, which: str = "implemented") -> control.StateSpace:
         from ..errors import DesignError
         raise DesignError(f"{design.structure} is a discrete-time scheme: it has no continuous-time "
                           "closed loop (see discrete_closed_loop)")
+    kinds = {"implemented": "ude_form", "implemented_true_plant": "true", "nominal": "nominal"}
+    if which not in kinds:
+        from ..errors import DesignError
+        raise DesignError(f"state_space: which={which!r} is not a closed loop; valid: "
+                          + ", ".join(repr(k) for k in kinds))
     ctrl = linear_controller(design)
-    kind = {"implemented": "ude_form", "implemented_true_plant": "true", "nominal": "nominal"}[which]
+    kind = kinds[which]
     p = linear_plant(design, kind)
     A = closed_loop(ctrl, p)
     B = np.vstack([p.B @ ctrl.Dr, ctrl.Br + ctrl.Bu @ ctrl.Dr])

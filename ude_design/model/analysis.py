@@ -7,7 +7,7 @@ appears (eq. 3; MIMO eqs. 42-44):
     alpha_i = L_f^lambda_i c_i,   b_ij = L_{g_j} L_f^(lambda_i - 1) c_i.
 
 The Lie derivatives are computed as straight-line programs
-(:mod:`ude_design.program`), so the cost grows with the number of distinct
+(:mod:`ude_design.model.program`), so the cost grows with the number of distinct
 subexpressions rather than with the expanded size.
 
 Deciding that ``L_g L_f^k c`` vanishes: a structural zero is exact. Otherwise the

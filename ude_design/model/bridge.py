@@ -2,7 +2,7 @@
 
 Every CasADi graph in ude-design (numeric evaluation and Jacobians in the
 analysis, the discrete controller step that becomes C) is built here from SymPy
-expressions or :class:`~ude_design.program.Program` objects.
+expressions or :class:`~ude_design.model.program.Program` objects.
 
 Translation rules
 -----------------

@@ -226,7 +226,7 @@ class Plant:
     """A control-affine plant ``x' = f(x) + g(x) u``, ``y = c(x)`` (eqs. 1-2, 40-41).
 
     Make one with :func:`make_plant` (or from a plant file with
-    :func:`ude_design.plantfile.load_plant`); the constructor expects the
+    :func:`ude_design.model.plantfile.load_plant`); the constructor expects the
     already-normalised fields and validates them.
 
     Attributes
@@ -544,7 +544,7 @@ def make_plant(
         Defaults to the state's name for outputs that are a state, else ``y1``, ``y2``...
     parse : callable, optional
         ``parse(text, what, symbols)``; defaults to
-        :func:`ude_design.expressions.parse_expression`.
+        :func:`ude_design.model.expressions.parse_expression`.
 
     Returns
     -------

@@ -3,11 +3,11 @@
 A plant file holds the plant (``[plant]``) and, optionally, the settings of later
 stages (``[design]``, ``[simulation]``, ``[verify]``), which those stages validate.
 Expressions are strings read by the restricted parser of
-:mod:`ude_design.expressions` (never ``eval``). The format is documented in
+:mod:`ude_design.model.expressions` (never ``eval``). The format is documented in
 README.md; ``examples/`` holds complete files, among them the built-in plants.
 
 Built-in plants are named on the command line by ``wing-rock`` (plant
-``wing_rock``) and ``srv02``; see :mod:`ude_design.plants`.
+``wing_rock``) and ``srv02``; see :mod:`ude_design.model.plants`.
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 The choice of ``a_bar`` (``known_linear``) and ``b0`` is a design decision
 written in ``[design]``; the analysis owns the computation (see
-:func:`ude_design.analysis.analyze`). The rest of the table belongs to
+:func:`ude_design.model.analysis.analyze`). The rest of the table belongs to
 :mod:`ude_design.design`.
 """
 

@@ -10,7 +10,7 @@ def _fmt_complex(z) -> str:
 
 
 def analysis_text(analysis) -> str:
-    """Readable summary of an :class:`~ude_design.analysis.Analysis`."""
+    """Readable summary of an :class:`~ude_design.model.analysis.Analysis`."""
     d = analysis.to_dict()
     lines = [f"plant {d['name']}: states {', '.join(d['states'])}; inputs {', '.join(d['inputs'])}; "
              f"outputs {', '.join(o['name'] + ' = ' + o['expression'] for o in d['outputs'])}"]

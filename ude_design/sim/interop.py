@@ -2,7 +2,7 @@
 
 * :func:`linear_loops`: the linearised closed loops (implemented, UDE form; with
   the true plant; with the nominal plant) as ``StateSpace`` (input: reference
-  entries; outputs: ``y`` then ``u``), see :func:`ude_design.stability.state_space`.
+  entries; outputs: ``y`` then ``u``), see :func:`ude_design.design.stability.state_space`.
 * :func:`closed_loop_iosystem`: the nonlinear sampled-data closed loop (real
   plant + the reference controller) as one discrete-time ``NonlinearIOSystem``
   with ``dt`` = the sample time. Its state is ``[x; s]`` (plant, controller), its

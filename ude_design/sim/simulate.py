@@ -2,7 +2,7 @@
 
 The loop runs entirely in C: a harness generated per plant (the plant's
 right-hand side and measurement printed from CasADi graphs by
-:mod:`ude_design.cemit`, classical RK4 with the control held over
+:mod:`ude_design.codegen.cemit`, classical RK4 with the control held over
 ``substeps`` steps) is compiled together with the controller library and
 called once through ctypes. Per sample ``k``: measure (plus seeded noise and
 encoder quantisation), ``step`` the controller, hold ``u`` over ``[kT, (k+1)T)``.

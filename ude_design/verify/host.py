@@ -1,7 +1,7 @@
 """Verification of a generated library against the symbolic design.
 
 1. Step equivalence: the compiled C (host gcc, ctypes) against
-   :class:`~ude_design.reference.ReferenceController` (lambdify, independent of
+   :class:`~ude_design.codegen.reference.ReferenceController` (lambdify, independent of
    CasADi) on random states and inputs. Per output entry ``j`` (every entry of
    ``u``, ``d_hat`` and the next state, from ``output``, ``update`` and ``step``)
    the error is ``|c - r| / (|r| + S_j)``, ``S_j = max |r_j|`` over the samples,
@@ -364,7 +364,7 @@ def _check_arguments(design, ctl, settings) -> None:
 
 
 def step_equivalence(design, ctl, settings: VerifySettings | None = None) -> StepResult:
-    """Item 1 of the module docstring for a loaded library ``ctl`` (:mod:`ude_design.clib`)."""
+    """Item 1 of the module docstring for a loaded library ``ctl`` (:mod:`ude_design.codegen.clib`)."""
     _check_arguments(design, ctl, settings)
     settings = settings or VerifySettings.from_table({}, design.plant)
     ref = ReferenceController(design)

@@ -270,6 +270,7 @@ def test_output_is_a_file(tmp_path, monkeypatch, capsys, verb):
     assert_rule(capsys, argv, "exists and is not a folder", tmp_path, {"file"})
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("where", ["/proc/ude_design_out", "/sys/ude_design_out"])
 def test_output_in_pseudo_file_systems(tmp_path, monkeypatch, capsys, where):
     if not Path(where).parent.is_dir():
@@ -307,6 +308,7 @@ def libraries(tmp_path_factory):
     ("float", ["--precision", "double"], "is in float"),
     ("empty", [], "no manifest.json"),
 ])
+@pytest.mark.slow
 def test_verify_library_of_another_design(libraries, tmp_path, monkeypatch, capsys, lib, extra,
                                           fragment):
     capsys.readouterr()
@@ -321,6 +323,7 @@ def test_verify_library_of_another_design(libraries, tmp_path, monkeypatch, caps
     (["design", "wing-rock", "--observer-poles=nan,-50"], "finite"),
     (["run", "wing-rock", "--duration", "1e9"], "samples"),
 ])
+@pytest.mark.slow
 def test_as_a_user_runs_it(tmp_path, argv, fragment):
     """The installed command (or ``python -m ude_design.cli``) obeys the same rule."""
     exe = shutil.which("ude-design")
@@ -430,6 +433,7 @@ SIMULATION_TABLES = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("key,table,fragment", SIMULATION_TABLES, ids=[c[0] for c in SIMULATION_TABLES])
 def test_simulation_table(tmp_path, monkeypatch, capsys, key, table, fragment):
     monkeypatch.chdir(tmp_path)

@@ -702,6 +702,7 @@ OBSERVER_CHECKS = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("key", COMMITTED + list(EXTRA))
 def test_contract(contract, key):
     manifest, checks, values = contract(key)

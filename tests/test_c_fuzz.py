@@ -56,6 +56,7 @@ def test_every_combination_is_covered():
     assert {p for _, p in CONFIGS} == {"double", "float"}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("cfg", CONFIGS, ids=[f"{k}/{p}" for k, p in CONFIGS])
 def test_contract_holds_under_fuzzing(fuzzed, cfg):
     r = fuzzed[cfg]

@@ -26,7 +26,6 @@ from ude_design.design.spec import DesignSpec, design
 from ude_design.model.analysis import analyze
 from ude_design.model.plantfile import parse_plant_file, thaw
 from ude_design.model.settings import analysis_options
-from ude_design.pipeline import load_design
 from ude_design.verify.fuzz import FUZZ_PLANTS
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="host gcc missing")
@@ -38,10 +37,13 @@ def test_restart_at_is_documented_as_ten():
     assert RESTART_AT == 10
 
 
-def wing_rock(tmp_path, precision):
-    _, d, _ = load_design("wing-rock")
-    write_library(generate_library(d, precision), tmp_path / precision)
-    return load_controller(tmp_path / precision)
+@pytest.fixture
+def wing_rock(builtin_library, tmp_path):
+    """The wing-rock library of a precision, compiled (its text made once per worker)."""
+    def build(precision):
+        write_library(builtin_library("wing-rock", precision), tmp_path / precision)
+        return load_controller(tmp_path / precision)
+    return build
 
 
 def run(ctl, meas, n):
@@ -53,9 +55,10 @@ def run(ctl, meas, n):
     return rcs, us
 
 
-def test_huge_initial_measurement_does_not_latch(tmp_path):
+@pytest.mark.slow
+def test_huge_initial_measurement_does_not_latch(wing_rock):
     """wing_rock_init(&s, {1e305}), then 100000 steps with meas = 0 (issue reproducer)."""
-    ctl = wing_rock(tmp_path, "double")
+    ctl = wing_rock("double")
     assert ctl.init([1e305]) == OK
     rcs, us = run(ctl, 0.0, 100_000)
     bad = np.flatnonzero(rcs != OK)
@@ -70,9 +73,9 @@ def test_huge_initial_measurement_does_not_latch(tmp_path):
     assert np.all(np.isfinite(us))
 
 
-def test_float_burst_of_huge_measurements_does_not_latch(tmp_path):
+def test_float_burst_of_huge_measurements_does_not_latch(wing_rock):
     """Float: 1000 samples of 1e35, then meas = 0 (issue reproducer)."""
-    ctl = wing_rock(tmp_path, "float")
+    ctl = wing_rock("float")
     assert ctl.init([0.0]) == OK
     rcs1, us1 = run(ctl, 1e35, 1000)
     assert np.all(np.isfinite(us1))
@@ -87,10 +90,10 @@ def test_float_burst_of_huge_measurements_does_not_latch(tmp_path):
     assert ctl.faults == int(np.count_nonzero(rcs1)) + len(bad)
 
 
-def test_restart_waits_for_a_finite_measurement(tmp_path):
+def test_restart_waits_for_a_finite_measurement(wing_rock):
     """A NaN measurement cannot restart: the count goes on, the restart comes with the
     first finite measurement."""
-    ctl = wing_rock(tmp_path, "double")
+    ctl = wing_rock("double")
     assert ctl.init([0.0]) == OK
     ctl.set_x([1.796e308, 1.796e308, 0.0])       # the prediction x0 + T x1 overflows
     rcs, _ = run(ctl, float("nan"), 50)

@@ -93,6 +93,7 @@ def ok_json(runs, key):
 
 
 # -------------------------------------------------------------- wing rock JSON
+@pytest.mark.slow
 def test_wing_rock_json_keys(runs):
     d = ok_json(runs, "wing_json")
     for key in ("name", "states", "inputs", "outputs", "relative_degree", "a", "b", "operating_point",

@@ -155,6 +155,7 @@ def test_text_output(capsys):
 
 
 # ---------------------------------------------------------------------- errors
+@pytest.mark.slow
 def test_bad_pole_list_exits_2_without_traceback():
     proc = subprocess.run([sys.executable, "-m", "ude_design.cli", "design", "wing-rock",
                            "--observer-poles=-50,abc"], capture_output=True, text=True, timeout=120)

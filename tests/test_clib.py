@@ -16,7 +16,6 @@ import pytest
 
 from ude_design.codegen.clib import compile_shared, load_controller
 from ude_design.errors import BuildError
-from ude_design.pipeline import load_design
 from ude_design.codegen.reference import ReferenceController
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -69,8 +68,8 @@ def build_dir(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def reference():
-    return ReferenceController(load_design("wing-rock")[1])
+def reference(builtin_design):
+    return ReferenceController(builtin_design("wing-rock")[1])
 
 
 @pytest.fixture
@@ -106,6 +105,7 @@ def test_init(ctl):
     assert bytes(ctl.state) == before
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("x,meas,ref,ua", CASES)
 def test_matches_paper_and_reference(ctl, reference, x, meas, ref, ua):
     x, meas, ref, ua = (np.array(v, float) for v in (x, meas, ref, ua))

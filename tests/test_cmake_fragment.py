@@ -100,6 +100,7 @@ def test_host_build_runs(tmp_path):
     assert rc == "0" and 0.0 < r < 0.5          # the filtered reference on its way to 0.5
 
 
+@pytest.mark.slow
 @pytest.mark.arm
 @pytest.mark.skipif(cross.find_toolchain() is None, reason="cross tools missing")
 def test_cortex_m4f_build_runs_under_qemu(tmp_path):

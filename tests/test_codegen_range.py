@@ -82,6 +82,7 @@ def cli(*args, cwd):
     (["--tau=1e-300", "--precision", "double"], ["tau", "1e-300"]),
     (["--sample-time=1e-300", "--precision", "float"], ["sample_time", "1e-300"]),
 ])
+@pytest.mark.slow
 def test_generate_refuses_out_of_range_designs(tmp_path, args, names):
     out = tmp_path / "lib"
     proc = cli("generate", "wing-rock", "-o", str(out), *args, cwd=tmp_path)
@@ -144,6 +145,7 @@ def test_every_literal_of_the_paper_designs_is_finite_in_its_precision(plant, pr
     assert "nan" not in re.sub(r"[A-Za-z_]*nan[A-Za-z_]*", "", lib.source).lower()
 
 
+@pytest.mark.slow
 def test_generate_cli_refuses_a_constant_float_cannot_hold(tmp_path):
     """The final guard through the command line: the stiff plant passes the design
     stage's limits (double holds it) and is refused in float in one line naming the

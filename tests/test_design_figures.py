@@ -114,8 +114,8 @@ def arrows(ax):
 
 
 @pytest.fixture(scope="module")
-def wr():
-    _, d, st = load_design("wing-rock")
+def wr(builtin_design):
+    _, d, st = builtin_design("wing-rock")
     return d, st
 
 
@@ -265,6 +265,7 @@ def test_z_plane_shows_the_sampled_loop_and_the_first_pole_to_leave(wr):
 
 
 # ---------------------------------------------------------------------- loop figures
+@pytest.mark.slow
 def test_loop_of_a_double_integrator_by_hand(tmp_path):
     d, st = plant_design(tmp_path, DOUBLE_INTEGRATOR, "dint")
     with warnings.catch_warnings():
@@ -335,6 +336,7 @@ def test_loop_of_the_paper_design_marks_its_margins(wr):
     assert "-2 clockwise encirclements of -1, 2 open-loop unstable poles" in text
 
 
+@pytest.mark.slow
 def test_one_loop_figure_per_input_of_a_mimo_plant(tmp_path):
     d, st = plant_design(tmp_path, TWIN, "twin")
     paths = design_figures(d, st, tmp_path / "figs")
@@ -350,6 +352,7 @@ def test_one_loop_figure_per_input_of_a_mimo_plant(tmp_path):
 
 
 # ---------------------------------------------------------------------- design --plot
+@pytest.mark.slow
 def test_design_plot_option(tmp_path, capsys):
     out = tmp_path / "figs"
     assert cli.main(["design", "wing-rock", "--plot", str(out)]) == 0
@@ -373,6 +376,7 @@ def tdc():
     return d, st
 
 
+@pytest.mark.slow
 def test_tdc_loop_is_the_sampled_loop(tdc):
     """Time-delay control has no continuous-time loop: the figure is L(z) on z = e^(jwT)."""
     d, st = tdc

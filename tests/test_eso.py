@@ -51,6 +51,7 @@ def wing_rock():
     return _quiet(load_design, "wing-rock")
 
 
+@pytest.mark.slow
 def test_gains_by_hand_with_a_bar(wing_rock):
     _, paper, _ = wing_rock
     a0, a1 = (sp.Rational(repr(v)) for v in paper.analysis.ude_form.a_bar[0])
@@ -162,6 +163,7 @@ def test_eso_at_the_ude_roots_is_the_same_loop(plant):
     assert worst <= 1e-9
 
 
+@pytest.mark.slow
 def test_mimo_equivalence_and_paper_realisation():
     """Two outputs (two-link arm) and the paper's realisation: the same closed loop."""
     root = Path(__file__).resolve().parents[1] / "examples"
@@ -176,6 +178,7 @@ def test_mimo_equivalence_and_paper_realisation():
     assert coefficient_agreement(characteristic_coefficients(dp), characteristic_coefficients(ep)) <= 1e-9
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="host gcc missing")
 def test_eso_c_builds_strict_and_verifies(tmp_path):
     """Beyond wing-rock: the DC motor (relative degree 3) with an ESO of order 4."""

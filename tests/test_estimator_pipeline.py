@@ -33,6 +33,7 @@ delay = { min = 0.0, max = 0.002, step = 0.002 }
 """
 
 
+@pytest.mark.slow
 def test_tdc_robustness_campaign(tmp_path):
     from ude_design.design.stability import loop_verdict
     from ude_design.pipeline import load_design
@@ -65,6 +66,7 @@ def test_tdc_robustness_campaign(tmp_path):
     ("iol_tdc", []),
     ("observer_iol_eso", ["--observer-poles=-60,-60,-60,-60"]),
 ])
+@pytest.mark.slow
 def test_run_on_the_dc_motor(tmp_path, capsys, structure, extra):
     """run end to end (generate, host verification, target when installed, simulation,
     verdict) on a plant of relative degree 3."""
@@ -92,6 +94,7 @@ def test_run_on_the_dc_motor(tmp_path, capsys, structure, extra):
     ("iol_tdc", []),
     ("observer_iol_eso", ["--observer-poles=-100,-100,-100"]),
 ])
+@pytest.mark.slow
 def test_target_pil(capsys, structure, extra):
     rc = main(["target", "wing-rock", "--structure", structure, *extra, "--samples", "2000", "--json"])
     body = json.loads(capsys.readouterr().out)
@@ -99,6 +102,7 @@ def test_target_pil(capsys, structure, extra):
     assert body["text_bytes"] > 0
 
 
+@pytest.mark.slow
 def test_compare_wing_rock(tmp_path, capsys):
     out = tmp_path / "cmp"
     rc = main(["compare", "wing-rock", "-o", str(out), "--duration", "3", "--no-target", "--json"])
@@ -158,6 +162,7 @@ def test_compare_errors(tmp_path, capsys):
         assert not (tmp_path / "x").exists()
 
 
+@pytest.mark.slow
 def test_compare_a_mimo_plant_with_chosen_rows(tmp_path, capsys):
     rc = main(["compare", str(ROOT / "examples" / "two_link_arm.toml"), "-o", str(tmp_path / "c"),
                "--structures", "observer_iol_eso,iol_tdc,iol_udem", "--duration", "1",

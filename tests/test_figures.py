@@ -207,6 +207,7 @@ def test_relative_degree_1_shows_what_exists_without_warnings(tmp_path):
     assert text.startswith("<?xml") and "<svg" in text
 
 
+@pytest.mark.slow
 def test_files_are_byte_identical_when_written_twice(twin, tmp_path):
     d, res = twin
     for ext in ("png", "svg"):

@@ -164,6 +164,7 @@ transient = 4.0
 """
 
 
+@pytest.mark.slow
 def test_a_mimo_float_refusal_names_the_output(tmp_path):
     """A pendulum angle beside a block at 40 degC: float rounds the temperature's d_hat
     most (its float and double loops differ by about 1.4e-3 of that d_hat, measured with
@@ -238,6 +239,7 @@ def target_runs(tmp_path_factory, xu_file):
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.arm
 @pytest.mark.parametrize("key", ["wing-rock", "srv02", "dc_motor", "xu"])
 def test_host_float_replay_computes_what_the_target_computes(target_runs, key):
@@ -250,6 +252,7 @@ def test_host_float_replay_computes_what_the_target_computes(target_runs, key):
 
 
 # ---------------------------------------------------------------- the acceptance cases
+@pytest.mark.slow
 @needs_gcc
 @pytest.mark.parametrize("plant", ["wing-rock", "srv02"])
 def test_paper_plants_hold_float_with_margin(plant):
@@ -264,6 +267,7 @@ def test_paper_plants_hold_float_with_margin(plant):
     assert float_adequacy(d, sc) == (True, "")
 
 
+@pytest.mark.slow
 @needs_gcc
 def test_dc_motor_float_is_refused_and_the_design_is_why():
     d, sc = load(DC_MOTOR)
@@ -289,6 +293,7 @@ def test_dc_motor_float_is_refused_and_the_design_is_why():
         assert float(np.max(np.abs(rp.d_hat[:npl] - hp.d_hat[:npl]))) < 0.05 * bdp
 
 
+@pytest.mark.slow
 @needs_gcc
 def test_generate_float_refuses_the_dc_motor(tmp_path):
     out = tmp_path / "lib"
@@ -305,6 +310,7 @@ def test_generate_float_refuses_the_dc_motor(tmp_path):
     assert proc.returncode == 0 and (out / "dc_motor.c").is_file()
 
 
+@pytest.mark.slow
 @needs_gcc
 def test_verify_names_the_failed_metric():
     proc = subprocess.run([sys.executable, "-m", "ude_design.cli", "verify", DC_MOTOR, "--samples",
@@ -365,6 +371,7 @@ def test_x_equals_u_passes_pil(target_runs):
 
 
 
+@pytest.mark.slow
 @needs_gcc
 def test_run_for_a_double_target_is_judged_on_double_alone(tmp_path):
     """The DC motor's float is refused (above); a double target asks ``--precision double``
@@ -395,6 +402,7 @@ def test_run_for_a_double_target_is_judged_on_double_alone(tmp_path):
     assert "| double |" in (out / "report.md").read_text()
 
 
+@pytest.mark.slow
 @pytest.mark.arm
 def test_target_in_float_fails_a_design_float_is_not_enough_for(tmp_path):
     """The board computes what the host float library computes (the replay passes), but

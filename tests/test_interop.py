@@ -1,13 +1,11 @@
 """python-control interop: the nonlinear sampled-data loop as a NonlinearIOSystem."""
 
-import warnings
 
 import control
 import numpy as np
 import pytest
 
 from ude_design.sim.interop import closed_loop_iosystem, initial_state, linear_loops
-from ude_design.pipeline import load_design
 from ude_design.sim.scenario import scenario_from_table, with_duration
 from ude_design.sim.simulate import simulate
 
@@ -15,10 +13,8 @@ from spectra import assert_same_eigs
 
 
 @pytest.fixture(scope="module")
-def wing_rock():
-    warnings.simplefilter("ignore")
-    pf, d, st = load_design("wing-rock")
-    return pf, d, st
+def wing_rock(builtin_design):
+    return builtin_design("wing-rock")
 
 
 def test_iosystem_is_discrete_at_the_sample_time(wing_rock):

@@ -188,6 +188,7 @@ def test_generate_leaves_nothing_when_the_design_fails(tmp_path, capsys):
     assert listing(tmp_path) == []
 
 
+@pytest.mark.slow
 def test_generate_replaces_its_library_and_keeps_other_files(tmp_path, capsys):
     from ude_design.cli import main
     out = tmp_path / "lib"

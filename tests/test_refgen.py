@@ -285,6 +285,7 @@ def test_bad_reference_tables_are_refused(tmp_path, reference, word):
     assert word in str(exc.value)
 
 
+@pytest.mark.slow
 def test_bad_reference_table_is_one_line_for_design_and_generate(tmp_path):
     path = _wing_rock_with(tmp_path, "{ poles = [-1.0, -2.0, 3.0] }")
     for verb in (["design", str(path)], ["generate", str(path), "-o", str(tmp_path / "out")]):

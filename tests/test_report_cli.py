@@ -100,6 +100,7 @@ def report(files, tmp_path_factory):
     return proc, out
 
 
+@pytest.mark.slow
 def test_report_runs_the_files_cases_quietly(report, files):
     proc, out = report
     assert proc.returncode == 0, proc.stderr[-2000:]
@@ -152,6 +153,7 @@ def test_report_tables_show_every_set_and_the_margins(report, files):
     assert re.search(rf"\| main \| inf \| inf \| {phase:.3g} deg \|", section)
 
 
+@pytest.mark.slow
 def test_report_says_each_note_once(report, files):
     _, out = report
     md = (out / "report.md").read_text()
@@ -167,6 +169,7 @@ def test_report_says_each_note_once(report, files):
     assert re.search(r"— (every design|designs? [a-z_/, ]+)$", bullets.strip().splitlines()[0])
 
 
+@pytest.mark.slow
 def test_report_refuses_the_same_plant_twice(tmp_path):
     proc = cli("report", "wing-rock", "wing_rock", "-o", str(tmp_path / "o"), "--duration", "0.5")
     assert proc.returncode == 2
@@ -175,6 +178,7 @@ def test_report_refuses_the_same_plant_twice(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
 def test_report_svg(files, tmp_path, capsys):
     out = tmp_path / "svg"
     assert main(["report", str(files / "tank.toml"), "-o", str(out), "--duration", "0.2",
@@ -208,6 +212,7 @@ def test_generate_json_lists_what_was_written(tmp_path, capsys, precision):
 
 
 # ----------------------------------------------------------------------------- quiet runs
+@pytest.mark.slow
 @pytest.mark.parametrize("plant", ["srv02", "tank"])
 def test_run_prints_nothing_on_stderr(plant, files, tmp_path):
     spec = plant if plant == "srv02" else str(files / "tank.toml")

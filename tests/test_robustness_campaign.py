@@ -238,6 +238,7 @@ def test_resume_without_a_campaign_is_refused_and_writes_nothing(mc_file, tmp_pa
     assert not (tmp_path / "missing").exists() and list(empty.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_an_unreachable_scheduler_writes_nothing(mc_file, tmp_path, capsys):
     pytest.importorskip("distributed")
     import socket
@@ -259,6 +260,7 @@ def test_a_plant_file_without_a_table_is_refused(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
 def test_progress_bar_only_on_a_terminal(mc_file, tmp_path, monkeypatch):
     import pty
     master, slave = pty.openpty()

@@ -25,6 +25,7 @@ def test_example_tables(name, varied):
         assert spec.fixed["resolution"] == pytest.approx(2 * np.pi / 4096)
 
 
+@pytest.mark.slow
 def test_wing_rock_answers():
     warnings.simplefilter("ignore")
     prep = prepare_campaign("wing-rock", samples=8)

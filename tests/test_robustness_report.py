@@ -59,6 +59,7 @@ def test_2d_parameter_map_has_nominal_point_and_boundary(tmp_path):
     plt.close(fig)
 
 
+@pytest.mark.slow
 def test_design_map_shows_eq37_and_the_implemented_loop(tmp_path):
     table = ('case = "nominal"\n[robustness.grid]\n'
              'observer_bandwidth = { min = 5.0, max = 60.0, points = 3, scale = "log" }\n'
@@ -75,6 +76,7 @@ def test_design_map_shows_eq37_and_the_implemented_loop(tmp_path):
     plt.close(fig)
 
 
+@pytest.mark.slow
 def test_monte_carlo_figures_and_report(tmp_path):
     table = ("samples = 30\n[robustness.parameters]\nb = { min = 0.5, max = 6.0 }\n"
              "[robustness.effects]\ndelay = { min = 0.0, max = 0.004, step = 0.002 }")

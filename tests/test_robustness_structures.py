@@ -46,6 +46,7 @@ def _check(prep, values: dict, true_values: dict, input_scale: float, scenario):
     assert bool(lin["sampled"][0]) == lv.discrete
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("structure", ["iol", "iol_ude", "iol_udem", "observer_iol_udem"])
 def test_every_structure(tmp_path, structure):
     warnings.simplefilter("ignore")
@@ -62,6 +63,7 @@ structure = "{structure}"
         _check(prep, {"b": b}, {"b": b}, 1.0, sc)
 
 
+@pytest.mark.slow
 def test_mimo_plant_with_b_ratio(tmp_path):
     warnings.simplefilter("ignore")
     table = "[robustness]\n[robustness.parameters]\nk = { min = 0.0, max = 0.5 }\n" \

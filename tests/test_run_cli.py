@@ -51,6 +51,7 @@ def run_out(tmp_path_factory):
     return proc, out
 
 
+@pytest.mark.slow
 def test_run_exits_zero_and_writes_its_files(run_out):
     proc, out = run_out
     assert proc.returncode == 0, proc.stderr[-2000:]
@@ -139,6 +140,7 @@ def report_out(tmp_path_factory):
     return proc, out
 
 
+@pytest.mark.slow
 def test_report_exits_zero(report_out):
     proc, out = report_out
     assert proc.returncode == 0, proc.stderr[-2000:]
@@ -222,12 +224,14 @@ def _one_error_line(proc):
     return lines[0]
 
 
+@pytest.mark.slow
 def test_run_nonexistent_plant_file(tmp_path):
     line = _one_error_line(cli("run", "nonexistent.toml", "-o", str(tmp_path / "o"), cwd=tmp_path))
     assert "nonexistent.toml" in line
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
 def test_run_bad_duration(tmp_path):
     line = _one_error_line(cli("run", "wing-rock", "-o", str(tmp_path / "o"), "--duration", "-1"))
     assert "--duration" in line and "-1" in line
@@ -243,12 +247,14 @@ def test_run_bad_duration_in_process(tmp_path, capsys, value):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
 def test_report_bad_duration(tmp_path):
     line = _one_error_line(cli("report", "-o", str(tmp_path / "o"), "--duration", "-1"))
     assert "--duration" in line
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
 def test_run_bad_simulation_table_is_one_line(tmp_path):
     text = (EXAMPLES / "srv02.toml").read_text().replace("transient = 1.0", "transient = 20.0")
     assert "transient = 20.0" in text
@@ -258,6 +264,7 @@ def test_run_bad_simulation_table_is_one_line(tmp_path):
     assert "[simulation].transient" in line
 
 
+@pytest.mark.slow
 def test_run_bad_verify_table_is_one_line(tmp_path):
     text = (EXAMPLES / "srv02.toml").read_text() + '\n[verify]\ninitial_state = { theta = "a lot" }\n'
     f = tmp_path / "bad.toml"
@@ -266,6 +273,7 @@ def test_run_bad_verify_table_is_one_line(tmp_path):
     assert "[verify].initial_state.theta" in line
 
 
+@pytest.mark.slow
 def test_run_names_every_outputs_reference(tmp_path):
     # a MIMO plant: the summary line shows each output's reference, as the file writes it
     table = tomllib.loads((EXAMPLES / "two_tanks.toml").read_text())

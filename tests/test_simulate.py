@@ -270,6 +270,7 @@ def test_case_settings_are_the_papers(case):
     np.testing.assert_allclose(res.ref, reference(res.t).T, rtol=1e-12, atol=1e-15)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", list(CASES))
 def test_metrics_match_independent_simulation(case, tmp_path_factory):
     plant, structure, true, reference, x0, counts, transient = CASES[case]

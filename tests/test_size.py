@@ -20,6 +20,7 @@ design_size = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(design_size)
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(600)
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="host C compiler missing")
 def test_fifty_states_of_relative_degree_two_generate_and_compile(tmp_path, capsys):

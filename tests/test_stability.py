@@ -541,6 +541,7 @@ def structures(wr_an):
             for name in ("iol", "iol_ude", "iol_udem")}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["iol", "iol_ude", "iol_udem"])
 def test_structures_without_observer(structures, name):
     d, st = structures[name]

@@ -81,6 +81,7 @@ def _plant():
                       nominal={"g": 9.81, "c": 0.4}, true={"g": 9.81, "c": 0.6})
 
 
+@pytest.mark.slow
 def test_a_registered_structure_runs_the_whole_pipeline(renamed, tmp_path):
     from ude_design.codegen.clib import load_controller
     from ude_design.codegen.export import generate_library, write_library

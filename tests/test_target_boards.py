@@ -66,6 +66,7 @@ def all_boards(plant):
     return _RUNS[plant]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("plant", ["wing-rock", "srv02"])
 def test_pil_passes_on_every_board(plant):
     res = all_boards(plant)
@@ -112,6 +113,7 @@ def test_software_float_costs_more():
     assert rows["mps2-an385"]["instructions_per_step"]["max"] > rows["mps2-an385"]["instructions_per_step"]["mean"]
 
 
+@pytest.mark.slow
 def test_table_has_a_row_per_board():
     proc = cli("target", "srv02", "--board", "all", "--samples", "1000")
     assert proc.returncode == 0, proc.stderr[-2000:]
@@ -123,6 +125,7 @@ def test_table_has_a_row_per_board():
         assert cells[0] == board and cells[2] == DEFAULT_PRECISION[board] and cells[-1] == "pass"
 
 
+@pytest.mark.slow
 def test_precision_and_clock_overrides(tmp_path):
     proc = cli("target", "wing-rock", "--board", "mps2-an386", "--precision", "double",
                "--clock-hz", "84e6", "--samples", "1000", "--json", "-o", str(tmp_path / "out"))
@@ -137,6 +140,7 @@ def test_precision_and_clock_overrides(tmp_path):
     assert r["instructions_per_step"]["mean"] > 5 * m4["instructions_per_step"]["mean"]
 
 
+@pytest.mark.slow
 def test_a_board_that_cannot_keep_up_is_warned_about(tmp_path):
     # at 0.1 MHz and T = 1 ms a sample has 100 cycles; wing-rock's step needs more
     proc = cli("target", "wing-rock", "--clock-hz", "1e5", "--samples", "1000", "--json")
@@ -157,6 +161,7 @@ def test_a_board_that_cannot_keep_up_is_warned_about(tmp_path):
     (["--board", "all", "--clock-hz", "-5"], "--clock-hz"),
     (["--clock-hz", "fast"], "--clock-hz"),
 ])
+@pytest.mark.slow
 def test_bad_options_are_refused_in_one_line(args, word, tmp_path):
     proc = cli("target", "wing-rock", *args, "-o", str(tmp_path / "never"))
     assert proc.returncode == 2

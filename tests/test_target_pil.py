@@ -84,6 +84,7 @@ def target_json(plant, tmp_path_factory):
 
 
 # ----------------------------------------------------------------------------- the command
+@pytest.mark.slow
 @pytest.mark.parametrize("plant", list(NAMES))
 def test_target_command_passes(plant, tmp_path_factory):
     res, out = target_json(plant, tmp_path_factory)
@@ -171,6 +172,7 @@ def _perturb_observer_gain(d, lib: Path, dst: Path, factor: float) -> str:
     return new_literal
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fixture", ["wing_rock", "srv02"])
 def test_perturbed_build_is_caught(fixture, request, tmp_path):
     _, d, sc = request.getfixturevalue(fixture)

@@ -33,6 +33,7 @@ def cli(*args):
                           stdin=subprocess.DEVNULL)
 
 
+@pytest.mark.slow
 def test_run_and_target_show_the_same_timing(tmp_path):
     run = cli("run", "wing-rock", "-o", str(tmp_path / "run"), "--duration", "1.0")
     assert run.returncode == 0, run.stderr[-2000:]

@@ -114,6 +114,7 @@ def _count_calls(pcs: list[int], entry: int, ret: int) -> list[int]:
         k = end
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("board", ["mps2-an386", "microbit"])
 def test_counts_equal_qemu_trace(wing_rock_float, tmp_path, board):
     elf = cross.build_pil_image(wing_rock_float, "wing_rock", tmp_path / "b", board=board)

@@ -74,6 +74,7 @@ def _charpoly(M):
     return c
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("T", [1e-3, 1e-2])
 @pytest.mark.parametrize("ratio", [0.5, 1.0, 1.9, 2.1])
 def test_sampled_loop_matches_the_hand_recursion(T, ratio):
@@ -115,6 +116,7 @@ def test_gain_ratio_condition_at_small_T():
     assert st.margins["gain_db"] == pytest.approx(20 * np.log10(ratio_max), abs=0.01)
 
 
+@pytest.mark.slow
 def test_only_the_sampled_sets_are_defined():
     from ude_design.report.summary import design_dict, design_text
     d = _design(1e-3, b_true=1.2 * B0)
@@ -134,6 +136,7 @@ def test_only_the_sampled_sets_are_defined():
     assert set(st.max_stable_sample_time) == {"euler"} and st.recommended_sample_time is None
 
 
+@pytest.mark.slow
 def test_sampled_margins_against_closing_the_loop_with_a_gain():
     """Gain margins of the sampled loop (wing-rock under TDC): the loop gain scaled by the
     margin factor puts an eigenvalue on the unit circle (a second method)."""
@@ -154,6 +157,7 @@ def test_sampled_margins_against_closing_the_loop_with_a_gain():
     assert names["delay_margin_samples"]["passed"] is False
 
 
+@pytest.mark.slow
 def test_generated_c_by_hand(tmp_path):
     """init gives d_hat_0 = 0; then d_hat is the forward difference of the measurements
     minus the model with the applied input, one sample late."""

@@ -320,6 +320,7 @@ def _rising_gain_limit(st, lo=1.0, hi=100.0):
     return lo
 
 
+@pytest.mark.slow
 def test_dc_motor_design_is_fragile_and_the_check_says_so():
     _, d, st = example("dc_motor.toml")
     k = _rising_gain_limit(st)
@@ -404,6 +405,7 @@ def _run(plant, tmp_path, **kw):
     return summary, out
 
 
+@pytest.mark.slow
 def test_arm_friction_run_fails_and_names_the_saturating_term(tmp_path):
     summary, out = _run(EXAMPLES / "arm_friction.toml", tmp_path, duration=3.0)
     assert summary["verdict"] == "FAIL"
@@ -456,6 +458,7 @@ reference = { preset = "step", amplitude = AMPLITUDE }
 """
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("amplitude", [0.5, 1.0])
 def test_a_setpoint_out_of_the_actuators_reach_warns(amplitude, tmp_path):
     """Holding the pendulum at th needs T = m g l sin(th): 2.35 N m at 0.5 rad, 4.13 N m at
@@ -475,6 +478,7 @@ def test_a_setpoint_out_of_the_actuators_reach_warns(amplitude, tmp_path):
         assert summary["metrics"]["verdict"] == "converged" and not reach
 
 
+@pytest.mark.slow
 def test_run_cli_exits_1_on_fail_and_keeps_the_folder(tmp_path):
     from ude_design.cli import main
     out = tmp_path / "nmp"
@@ -618,6 +622,7 @@ reference = { preset = "step", amplitude = AMPLITUDE }
 """
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("amplitude", [1.0, 2.0])
 def test_a_reference_beyond_a_zero_of_b_warns(amplitude, tmp_path):
     """``x' = cos(x) u``: the input gain vanishes at pi/2, so x cannot be driven past it.
@@ -637,6 +642,7 @@ def test_a_reference_beyond_a_zero_of_b_warns(amplitude, tmp_path):
 
 
 
+@pytest.mark.slow
 def test_a_frozen_unstable_true_plant_is_not_called_stable(tmp_path, capsys):
     # x' = b u with the true b = -(1 + 0.1 sin t): the wrong sign, so the loop with the
     # true plant is unstable (by hand), frozen at t = 0 or not. The verdict rests on the

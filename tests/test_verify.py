@@ -60,6 +60,7 @@ def settings_of(pf, **changes) -> VerifySettings:
 
 
 # --------------------------------------------------------------------- committed libraries
+@pytest.mark.slow
 @pytest.mark.parametrize("plant,folder,precision", COMMITTED)
 def test_committed_library_verifies(loaded, build_dir, plant, folder, precision):
     pf, design, stability = loaded(plant)
@@ -145,6 +146,7 @@ MUTATIONS = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name,folder,precision,old,new,count,section", MUTATIONS,
                          ids=[m[0] for m in MUTATIONS])
 def test_mutation_is_caught(loaded, tmp_path, build_dir, capsys,
@@ -166,6 +168,7 @@ def test_mutation_is_caught(loaded, tmp_path, build_dir, capsys,
     assert report.passed is False and not report.step.passed
 
 
+@pytest.mark.slow
 def test_rounding_level_change_is_not_flagged(loaded, tmp_path, build_dir, capsys):
     """One unit in the last place of 4/3 (relative 1.7e-16) is far below 1e-12."""
     d = mutated(tmp_path, "wing_rock", "double", "1.3333333333333333", "1.3333333333333335",
@@ -177,6 +180,7 @@ def test_rounding_level_change_is_not_flagged(loaded, tmp_path, build_dir, capsy
     assert body["step"]["max_rel_err"] <= 1e-12
 
 
+@pytest.mark.slow
 def test_unmodified_copy_passes(tmp_path, capsys):
     """The mutation tests' copy-and-verify path passes when nothing is changed."""
     d = tmp_path / "copy"
@@ -207,6 +211,7 @@ def saturated_plant(tmp_path_factory):
     return str(path)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("precision", ["double", "float"])
 @pytest.mark.parametrize("plant,overrides", OTHER,
                          ids=[f"{p}-{'-'.join(o.values()) or 'saturated'}" for p, o in OTHER])
@@ -227,6 +232,7 @@ def test_other_designs_verify(loaded, saturated_plant, tmp_path, build_dir, plan
     assert result.passed
 
 
+@pytest.mark.slow
 def test_a_closed_loop_at_rest_is_not_a_comparison(tmp_path):
     """x' = -x + u from x = 0 towards r = 0 (the operating point, nominal = true): u = 0,
     y = 0, d_hat = 0 throughout, so the two runs would agree on nothing. The check runs

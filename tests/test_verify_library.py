@@ -30,6 +30,7 @@ def libs(tmp_path_factory):
     return root
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("prec", ["double", "float"])
 def test_each_row_once_in_the_librarys_precision(libs, capsys, prec):
     capsys.readouterr()
@@ -40,6 +41,7 @@ def test_each_row_once_in_the_librarys_precision(libs, capsys, prec):
     assert "verdict: PASS" in out
 
 
+@pytest.mark.slow
 def test_precision_asked_for_is_honoured(libs, capsys):
     capsys.readouterr()
     assert main(["verify", "wing-rock", "--library", str(libs / "float"), "--precision", "float",
@@ -56,6 +58,7 @@ def quiet_design(*a, **k):
         return load_design(*a, **k)
 
 
+@pytest.mark.slow
 def test_check_library_compares_the_content_hash(libs):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

@@ -106,6 +106,7 @@ def test_wing_rock_json_keys(runs):
         assert key in d["ude_form"], key
 
 
+@pytest.mark.slow
 def test_wing_rock_json_values(runs):
     d = ok_json(runs, "wing_json")
     assert d["name"] == "wing_rock"
@@ -128,6 +129,7 @@ def test_wing_rock_json_values(runs):
     assert d["warnings"] == []
 
 
+@pytest.mark.slow
 def test_wing_rock_text(runs):
     rc, stdout, stderr = runs["wing_text"]
     assert rc == 0 and stderr == ""
@@ -135,6 +137,7 @@ def test_wing_rock_text(runs):
     assert "a_bar = [[-26.7, 0.765]]" in stdout
 
 
+@pytest.mark.slow
 def test_srv02_json(runs):
     d = ok_json(runs, "srv_json")
     assert d["relative_degree"] == [2]
@@ -143,6 +146,7 @@ def test_srv02_json(runs):
     assert math.isclose(d["b_at_operating_point"][0][0], b0, rel_tol=1e-12)
 
 
+@pytest.mark.slow
 def test_non_minimum_phase_json(runs):
     d = ok_json(runs, "nmp_json")
     zd = d["zero_dynamics"]
@@ -166,6 +170,7 @@ def test_non_minimum_phase_json(runs):
     ("injection", "dynamics of 'x1'"),
     ("latin1", "not UTF-8"),
 ])
+@pytest.mark.slow
 def test_errors_are_one_line(runs, key, fragment):
     rc, stdout, stderr = runs[key]
     assert rc == 2, (stdout, stderr)

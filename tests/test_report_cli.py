@@ -123,6 +123,7 @@ def test_report_runs_the_files_cases_quietly(report, files):
     assert " deg)" not in md.split("### Eigenvalues")[0]
 
 
+@pytest.mark.slow
 def test_report_figures_of_cases_and_designs(report):
     _, out = report
     md = (out / "report.md").read_text()
@@ -140,6 +141,7 @@ def test_report_figures_of_cases_and_designs(report):
     assert sorted(p.name for p in out.glob("*.png")) == sorted(want)
 
 
+@pytest.mark.slow
 def test_report_tables_show_every_set_and_the_margins(report, files):
     _, out = report
     md = (out / "report.md").read_text()

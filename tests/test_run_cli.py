@@ -71,6 +71,7 @@ def test_run_exits_zero_and_writes_its_files(run_out):
     assert re.search(r"typedef\s+double\s+wing_rock_real;", (out / "c/double/wing_rock.h").read_text())
 
 
+@pytest.mark.slow
 def test_run_stdout_summarises(run_out):
     proc, out = run_out
     text = proc.stdout
@@ -91,6 +92,7 @@ def test_run_stdout_summarises(run_out):
         assert re.search(r"PIL on mps2-an386: \d+ samples.*: pass", text)
 
 
+@pytest.mark.slow
 def test_run_design_json_has_the_papers_gains(run_out):
     _, out = run_out
     design = json.loads((out / "design.json").read_text())
@@ -101,6 +103,7 @@ def test_run_design_json_has_the_papers_gains(run_out):
     assert g["tau"] == [pytest.approx(0.01)] and g["b0"] == [[pytest.approx(0.75)]]
 
 
+@pytest.mark.slow
 def test_run_metrics_and_verification(run_out):
     _, out = run_out
     [met] = json.loads((out / "metrics.json").read_text())
@@ -122,6 +125,7 @@ def test_run_metrics_and_verification(run_out):
         assert ver["target"] is None and "skipped" in ver["target_note"]
 
 
+@pytest.mark.slow
 def test_run_report_md(run_out):
     _, out = run_out
     md = (out / "report.md").read_text()
@@ -147,6 +151,7 @@ def test_report_exits_zero(report_out):
     assert "report.md" in proc.stdout and "metrics.json" in proc.stdout
 
 
+@pytest.mark.slow
 def test_report_lists_every_case_of_both_files(report_out):
     proc, out = report_out
     md = (out / "report.md").read_text()
@@ -164,6 +169,7 @@ def test_report_lists_every_case_of_both_files(report_out):
     assert len(metrics) == len(expected) >= 12
 
 
+@pytest.mark.slow
 def test_report_metrics_entries(report_out):
     _, out = report_out
     metrics = json.loads((out / "metrics.json").read_text())
@@ -191,6 +197,7 @@ def test_report_metrics_entries(report_out):
             assert m["settings"]["plant"] == c.get("plant", doc["simulation"]["plant"])
 
 
+@pytest.mark.slow
 def test_report_figures_exist(report_out):
     proc, out = report_out
     assert proc.stderr == ""

@@ -339,6 +339,7 @@ def test_encoder_quantises_the_measurement(tmp_path_factory):
     np.testing.assert_array_equal(res0.meas[:, 0], res0.y[:, 0])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", ["fig3_uncertain", "iol_ude_uncertain", "fig7_sine",
                                   "fig6_square_true_states"])
 def test_figure_has_four_labelled_panels(case, tmp_path):

@@ -208,6 +208,7 @@ FD_CASES = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name, overrides", FD_CASES, ids=[f"{n}-{i}" for i, (n, _) in enumerate(FD_CASES)])
 def test_nominal_plant_loop_matches_finite_differences(name, overrides):
     pf, d, st = example(name, **{k: [complex(*p) for p in v] if k == "implemented_poles" else v

@@ -51,6 +51,7 @@ def run_out(tmp_path_factory):
     return proc, out
 
 
+@pytest.mark.slow
 def test_run_exits_zero_and_writes_its_files(run_out):
     proc, out = run_out
     assert proc.returncode == 0, proc.stderr[-2000:]
@@ -70,6 +71,7 @@ def test_run_exits_zero_and_writes_its_files(run_out):
     assert re.search(r"typedef\s+double\s+wing_rock_real;", (out / "c/double/wing_rock.h").read_text())
 
 
+@pytest.mark.slow
 def test_run_stdout_summarises(run_out):
     proc, out = run_out
     text = proc.stdout
@@ -90,6 +92,7 @@ def test_run_stdout_summarises(run_out):
         assert re.search(r"PIL on mps2-an386: \d+ samples.*: pass", text)
 
 
+@pytest.mark.slow
 def test_run_design_json_has_the_papers_gains(run_out):
     _, out = run_out
     design = json.loads((out / "design.json").read_text())
@@ -100,6 +103,7 @@ def test_run_design_json_has_the_papers_gains(run_out):
     assert g["tau"] == [pytest.approx(0.01)] and g["b0"] == [[pytest.approx(0.75)]]
 
 
+@pytest.mark.slow
 def test_run_metrics_and_verification(run_out):
     _, out = run_out
     [met] = json.loads((out / "metrics.json").read_text())
@@ -121,6 +125,7 @@ def test_run_metrics_and_verification(run_out):
         assert ver["target"] is None and "skipped" in ver["target_note"]
 
 
+@pytest.mark.slow
 def test_run_report_md(run_out):
     _, out = run_out
     md = (out / "report.md").read_text()
@@ -139,12 +144,14 @@ def report_out(tmp_path_factory):
     return proc, out
 
 
+@pytest.mark.slow
 def test_report_exits_zero(report_out):
     proc, out = report_out
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "report.md" in proc.stdout and "metrics.json" in proc.stdout
 
 
+@pytest.mark.slow
 def test_report_lists_every_case_of_both_files(report_out):
     proc, out = report_out
     md = (out / "report.md").read_text()
@@ -162,6 +169,7 @@ def test_report_lists_every_case_of_both_files(report_out):
     assert len(metrics) == len(expected) >= 12
 
 
+@pytest.mark.slow
 def test_report_metrics_entries(report_out):
     _, out = report_out
     metrics = json.loads((out / "metrics.json").read_text())
@@ -189,6 +197,7 @@ def test_report_metrics_entries(report_out):
             assert m["settings"]["plant"] == c.get("plant", doc["simulation"]["plant"])
 
 
+@pytest.mark.slow
 def test_report_figures_exist(report_out):
     proc, out = report_out
     assert proc.stderr == ""
@@ -222,12 +231,14 @@ def _one_error_line(proc):
     return lines[0]
 
 
+@pytest.mark.slow
 def test_run_nonexistent_plant_file(tmp_path):
     line = _one_error_line(cli("run", "nonexistent.toml", "-o", str(tmp_path / "o"), cwd=tmp_path))
     assert "nonexistent.toml" in line
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
 def test_run_bad_duration(tmp_path):
     line = _one_error_line(cli("run", "wing-rock", "-o", str(tmp_path / "o"), "--duration", "-1"))
     assert "--duration" in line and "-1" in line
@@ -243,12 +254,14 @@ def test_run_bad_duration_in_process(tmp_path, capsys, value):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
 def test_report_bad_duration(tmp_path):
     line = _one_error_line(cli("report", "-o", str(tmp_path / "o"), "--duration", "-1"))
     assert "--duration" in line
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
 def test_run_bad_simulation_table_is_one_line(tmp_path):
     text = (EXAMPLES / "srv02.toml").read_text().replace("transient = 1.0", "transient = 20.0")
     assert "transient = 20.0" in text
@@ -258,6 +271,7 @@ def test_run_bad_simulation_table_is_one_line(tmp_path):
     assert "[simulation].transient" in line
 
 
+@pytest.mark.slow
 def test_run_bad_verify_table_is_one_line(tmp_path):
     text = (EXAMPLES / "srv02.toml").read_text() + '\n[verify]\ninitial_state = { theta = "a lot" }\n'
     f = tmp_path / "bad.toml"
@@ -266,6 +280,7 @@ def test_run_bad_verify_table_is_one_line(tmp_path):
     assert "[verify].initial_state.theta" in line
 
 
+@pytest.mark.slow
 def test_run_names_every_outputs_reference(tmp_path):
     # a MIMO plant: the summary line shows each output's reference, as the file writes it
     table = tomllib.loads((EXAMPLES / "two_tanks.toml").read_text())

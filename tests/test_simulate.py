@@ -270,6 +270,7 @@ def test_case_settings_are_the_papers(case):
     np.testing.assert_allclose(res.ref, reference(res.t).T, rtol=1e-12, atol=1e-15)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", list(CASES))
 def test_metrics_match_independent_simulation(case, tmp_path_factory):
     plant, structure, true, reference, x0, counts, transient = CASES[case]
@@ -338,6 +339,7 @@ def test_encoder_quantises_the_measurement(tmp_path_factory):
     np.testing.assert_array_equal(res0.meas[:, 0], res0.y[:, 0])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", ["fig3_uncertain", "iol_ude_uncertain", "fig7_sine",
                                   "fig6_square_true_states"])
 def test_figure_has_four_labelled_panels(case, tmp_path):

@@ -26,7 +26,9 @@ import numpy as np
 import pytest
 import scipy.linalg
 from scipy.optimize import brentq, linear_sum_assignment
+from spectra import assert_same_eigs
 
+from ude_design.errors import DesignError
 from ude_design.model.analysis import UdeDesignWarning, analyze
 from ude_design.design.spec import DesignSpec, design
 from ude_design.pipeline import load_design
@@ -140,15 +142,6 @@ def assert_spectrum(eigs, coeffs, tol=1e-7):
     got = np.real(np.poly(np.asarray(eigs, complex) / R))
     want = coeffs / R ** np.arange(len(coeffs))
     assert np.max(np.abs(got - want)) < tol, (got, want)
-
-
-def assert_same_eigs(got, want, rel=1e-7):
-    got, want = np.asarray(got, complex), np.asarray(want, complex)
-    assert got.shape == want.shape
-    cost = np.abs(got[:, None] - want[None, :])
-    r, c = linear_sum_assignment(cost)
-    scale = max(1.0, float(np.max(np.abs(want))))
-    assert np.max(cost[r, c]) <= rel * scale, (sorted(got, key=abs), sorted(want, key=abs))
 
 
 def polymul(*ps):
@@ -549,6 +542,7 @@ def structures(wr_an):
             for name in ("iol", "iol_ude", "iol_udem")}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["iol", "iol_ude", "iol_udem"])
 def test_structures_without_observer(structures, name):
     d, st = structures[name]
@@ -971,6 +965,13 @@ def test_margins_observer_loop_built_here(wr, wr_ctrl):
 
 
 # ============================================================ python-control
+def test_state_space_of_an_unknown_loop_is_a_typed_error(wr):
+    d, _ = wr
+    with pytest.raises(DesignError, match=r"which='implemented_nominal_plant'.*valid: 'implemented', "
+                                          r"'implemented_true_plant', 'nominal'"):
+        state_space(d, "implemented_nominal_plant")
+
+
 @pytest.mark.parametrize("which", ["implemented", "implemented_true_plant"])
 def test_state_space_interop(wr, which):
     d, st = wr

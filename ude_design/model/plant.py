@@ -229,7 +229,7 @@ class Plant:
     """A control-affine plant ``x' = f(x) + g(x) u``, ``y = c(x)`` (eqs. 1-2, 40-41).
 
     Make one with :func:`make_plant` (or from a plant file with
-    :func:`ude_design.plantfile.load_plant`); the constructor expects the
+    :func:`ude_design.model.plantfile.load_plant`); the constructor expects the
     already-normalised fields and validates them.
 
     Attributes
@@ -620,7 +620,7 @@ def make_plant(
         The unit of ``t`` (and of every time and rate of the design); a label.
     parse : callable, optional
         ``parse(text, what, symbols)``; defaults to
-        :func:`ude_design.expressions.parse_expression`.
+        :func:`ude_design.model.expressions.parse_expression`.
 
     Returns
     -------

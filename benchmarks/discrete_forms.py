@@ -38,7 +38,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from ude_design.design import structures  # noqa: E402
-from ude_design.design.discretize import expm_small, numeric_pair  # noqa: E402
+from ude_design.design.discretize import expm_scaled, numeric_pair  # noqa: E402
 from ude_design.design.linear import linear_controller, linear_plant  # noqa: E402
 from ude_design.design.spec import DesignSpec, design  # noqa: E402
 from ude_design.design.stability import _margins_sampled, discrete_closed_loop  # noqa: E402
@@ -78,7 +78,7 @@ def responses(d, ctrl, p, *, duration: float = 2.0, t_dist: float = 1.0):
     aug[:n, :n] = p.A * T
     aug[:n, n:n + nu] = p.B * T
     aug[n - 1, n + nu] = T                  # w enters y'' like 0.75 u does
-    E = expm_small(aug)
+    E = expm_scaled(aug)
     Phi, Gam, Gw = E[:n, :n], E[:n, n:n + nu], E[:n, n + nu]
     Ad, Bd = numeric_pair(ctrl.A, T, d.discretization)
     x, s = np.zeros(n), np.zeros(ctrl.A.shape[0])

@@ -151,6 +151,16 @@ def test_hostile_label_is_refused_or_inert(label, harmless, tmp_path, monkeypatc
     written = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
     assert all(str(p).startswith("out") for p in written), written
     assert not any("owned" in p.name for p in written)
+    # the same label in a figure: drawn as plain text in title, axis label and legend
+    from ude_design.report.style import figure_style, new_figure, save_figure
+    with figure_style():
+        fig = new_figure(2.0)
+        ax = fig.subplots()
+        ax.plot([0, 1], [0, 1], label=label)
+        ax.set_title(label)
+        ax.set_xlabel(label)
+        ax.legend()
+        save_figure(fig, tmp_path / "out" / "label.png")
 
 
 def test_the_payload_of_the_report_compiles_to_nothing_it_carries(tmp_path, monkeypatch):

@@ -18,7 +18,7 @@ nothing of the toolkit but the controller itself:
 * references (and their derivatives), the initial states, the encoder
   quantiser, the actual ``d`` of the UDE form (eqs. 50, 58; eq. 9 for IOL+UDE)
   and the metrics (``max |r - y|`` after the transient window, RMS error,
-  peak ``|u|``, RMS(d - d_hat) for t >= 0.5 s, per ``ude_design/metrics.py``'s
+  peak ``|u|``, RMS(d - d_hat) for t >= transient, per ``ude_design/metrics.py``'s
   docstring) are computed here from the paper and the definitions.
 
 Metrics must agree within 1 % relative; the absolute floor of 1e-9 (rad, V or
@@ -233,7 +233,7 @@ def my_metrics(case, run, transient, structure, plant, true):
     e = r - y
     after = window(case, t, transient)
     d = actual_d(plant, structure, true, t, run["x"], u)
-    late = t >= 0.5
+    late = t >= transient - 1e-12             # the window after the transient (no steps)
     return {
         "max_abs_error_after_transient": float(np.max(np.abs(e[after]))),
         "rms_error": float(np.sqrt(np.mean(e ** 2))),

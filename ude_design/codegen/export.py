@@ -303,8 +303,9 @@ def _check_content_hash(lib: CLibrary) -> None:
         recorded = None
     ok = isinstance(hdr, str) and isinstance(src, str) and isinstance(recorded, str) \
         and recorded == lib.manifest.get("content_hash")
-    if ok:
-        bodies = (hdr.replace(recorded, "@HASH@"), src.replace(recorded, "@HASH@"))
+    if ok and isinstance(hdr, str) and isinstance(src, str):
+        key = str(recorded)
+        bodies = (hdr.replace(key, "@HASH@"), src.replace(key, "@HASH@"))
         ok = _content_hash(*bodies) == recorded
     if not ok:
         raise CodegenError(f"the {lib.name} library's header and source do not match the content "

@@ -133,14 +133,14 @@ def zoh_chain(a_bar, T: float, ext: int = 1):
 
 def _pair_float(a_bar, T: float, ext: int) -> tuple:
     """:func:`zoh_chain` in double precision (the stability scans)."""
-    from .discretize import expm_small
+    from .discretize import expm_scaled
     A, B = _chain_matrix(a_bar, ext)
     n = A.rows
     aug = np.zeros((n + 1, n + 1))
     aug[:n, :n] = np.array(A.tolist(), float) * T
     aug[:n, n] = np.array(B.tolist(), float).reshape(n) * T
     with np.errstate(over="ignore", invalid="ignore"):
-        E = expm_small(aug)
+        E = expm_scaled(aug)
     if not np.all(np.isfinite(E)):
         raise DesignError("the sampled chain overflows double precision at this sample time")
     return mpmath.matrix(E[:n, :n].tolist()), mpmath.matrix(E[:n, n].reshape(n, 1).tolist())

@@ -660,6 +660,38 @@ def _crossings(H, w, Hs, *, ends=()) -> tuple:
             min(delays) if delays else float("inf"))
 
 
+def _peak(f, w, vals) -> float:
+    """The largest value of ``f`` over the band of ``w``: the grid's largest ``vals``
+    refined by a bounded scalar search (Brent, in log w) between its grid neighbours,
+    to 1e-10 relative in w. A grid alone misses a sharp resonance's top by up to its
+    spacing (a DC motor's peak |S|: 29.67 on 2000 points, 30.16 refined)."""
+    import scipy.optimize
+    vals = np.asarray(vals, float)
+    if not vals.size or not np.any(np.isfinite(vals)):
+        return float("nan")
+    k = int(np.nanargmax(vals))
+    best = float(vals[k])
+    lo, hi = w[max(k - 1, 0)], w[min(k + 1, len(w) - 1)]
+    if hi > lo:
+        res = scipy.optimize.minimize_scalar(lambda lw: -f(float(np.exp(lw))),
+                                             bounds=(np.log(lo), np.log(hi)), method="bounded",
+                                             options={"xatol": 1e-10})
+        if np.isfinite(res.fun):
+            best = max(best, float(-res.fun))
+    return best
+
+
+def _sigma_max(h) -> float:
+    return float(np.linalg.svd(np.atleast_2d(h), compute_uv=False)[0])
+
+
+def _s_t_peaks(Hf, w, Hs) -> tuple[float, float]:
+    """``(peak |S|, peak |T|)`` of a loop ``Hf(w)`` (grid values ``Hs``), refined by
+    :func:`_peak`."""
+    return (_peak(lambda x: abs(1.0 / (1.0 + Hf(x))), w, np.abs(1.0 / (1.0 + Hs))),
+            _peak(lambda x: abs(Hf(x) / (1.0 + Hf(x))), w, np.abs(Hs / (1.0 + Hs))))
+
+
 def _margins_sampled(ctrl, plant, T: float, method: str) -> dict:
     """The margins of :func:`_margins` on the sampled loop (discrete-native structures):
     ``L_j(e^(j w T))`` for ``0 < w <= pi/T``; the delay margin in seconds."""
@@ -675,11 +707,16 @@ def _margins_sampled(ctrl, plant, T: float, method: str) -> dict:
         pm.append(pmj)
         dm.append(dmj)
         H = _freq_z(Lj.A, Lj.B, Lj.C, Lj.D, w, T)[:, 0, 0]
-        ms.append(float(np.max(np.abs(1.0 / (1.0 + H)))))
-        mt.append(float(np.max(np.abs(H / (1.0 + H)))))
+
+        def Hf(x, L=Lj):
+            return complex(_freq_z(L.A, L.B, L.C, L.D, [x], T)[0, 0, 0])
+        ps, pt = _s_t_peaks(Hf, w, H)
+        ms.append(ps)
+        mt.append(pt)
     N = discrete_noise_to_u(ctrl, plant, T, method)
     Hn = _freq_z(N.A, N.B, N.C, N.D, w, T)
-    noise = max(float(np.linalg.svd(h, compute_uv=False)[0]) for h in Hn)
+    noise = _peak(lambda x: _sigma_max(_freq_z(N.A, N.B, N.C, N.D, [x], T)[0]), w,
+                  [_sigma_max(h) for h in Hn])
 
     def fin(v):
         return float(v) if np.isfinite(v) else None
@@ -724,11 +761,13 @@ def _margins(ctrl, plant) -> dict:
         gr_db.append(fall)
         pm.append(pmj)
         dm.append(dmj)
-        ms.append(float(np.max(np.abs(1.0 / (1.0 + Hs)))))
-        mt.append(float(np.max(np.abs(Hs / (1.0 + Hs)))))
+        ps, pt = _s_t_peaks(H, w, Hs)
+        ms.append(ps)
+        mt.append(pt)
     N = noise_to_u(ctrl, plant)
     Hn = _freq(N.A, N.B, N.C, N.D, w)
-    noise = max(float(np.linalg.svd(h, compute_uv=False)[0]) for h in Hn)
+    noise = _peak(lambda x: _sigma_max(_freq(N.A, N.B, N.C, N.D, [x])[0]), w,
+                  [_sigma_max(h) for h in Hn])
     noise = max(noise, float(np.linalg.svd(N.D, compute_uv=False)[0]) if N.D.size else 0.0)
 
     def fin(v):

@@ -361,18 +361,24 @@ ZERO_THRESHOLD = 1e-10
 
 
 def _term_size(h, gdir: Mapping, tape: Tape, nominal_subs: dict, num: _Numeric):
-    """``x -> sum_i |dh/dx_i| |g_i(x)|``: the size of the terms of ``L_g h``."""
+    """``x -> sum_i |dh/dx_i| |g_i|(x)``: the size of the terms of ``L_g h``, each ``|g_i|``
+    the sum of the magnitudes of its own additive terms (so that ``sin^2 + cos^2 - 1``
+    counts as the 2 it cancels from, not as the 1e-16 it leaves)."""
     xs = [x for x in num.plant.states if x in gdir]
-    prog = tape.program([h] + [gdir[x] for x in xs]).xreplace(nominal_subs)
-    col = num.sx(prog)
-    grad = ca.jacobian(col[0], num.x)
+    prog = tape.program([h]).xreplace(nominal_subs)
+    grad = ca.jacobian(num.sx(prog)[0], num.x)
     idx = {x: i for i, x in enumerate(num.plant.states)}
-    size = sum((ca.fabs(grad[idx[x]]) * ca.fabs(col[1 + k]) for k, x in enumerate(xs)), ca.SX(0))
+    size = ca.SX(0)
+    for x in xs:
+        g = tape.program([gdir[x]]).xreplace(nominal_subs).inline()[0]
+        terms = sp.Add.make_args(sp.expand(g, deep=False))
+        gsize = sum((ca.fabs(v) for v in to_casadi(list(terms), num.symbols)), ca.SX(0))
+        size = size + ca.fabs(grad[idx[x]]) * gsize
     return ca.Function("size", [num.x, num.u, num.t], [size])
 
 
 def _vanishes(expr: sp.Expr, tape: Tape, nominal_subs: dict, num: _Numeric,
-              notes: list, what: str, terms=None) -> bool:
+              notes: list, what: str, terms: tuple | None = None) -> bool:
     """Decide whether ``expr`` (a tape expression) is identically zero.
 
     ``terms = (h, gdir)`` when ``expr`` is ``L_g h``: its values are then judged against
@@ -384,7 +390,8 @@ def _vanishes(expr: sp.Expr, tape: Tape, nominal_subs: dict, num: _Numeric,
     if _exact_zero(prog.results[0]):
         return True
     fn = num.function(prog)
-    size_fn = _term_size(*terms, tape, nominal_subs, num) if terms is not None else None
+    size_fn = (_term_size(terms[0], terms[1], tape, nominal_subs, num) if terms is not None
+               else None)
     values, ratios = [], []
     for x in num.random_points(6):
         v = float(np.array(fn(x, np.zeros(num.plant.m), 0.0)).ravel()[0])
@@ -831,6 +838,11 @@ def analyze(plant: Plant, *, known_linear: str | Sequence = "jacobian",
         # scale a row that vanishes there (cos(th) at th = pi/2) back up to 1
         singular_everywhere = max(_equilibrated_rcond(B) for B in samples) < SINGULAR_RCOND
         defined = det_defined and _equilibrated_rcond(B_op) >= SINGULAR_RCOND
+    if singular_everywhere and m == 1 and det_scale > 0:
+        raise RelativeDegreeError(
+            f"b(x) is at most {det_scale:.3g} near the operating point: the input's effect on "
+            f"output {plant.output_names[0]!r} is too small to tell from zero in double precision "
+            "(1/b overflows): rescale the model (units) so that b(x) is larger")
     if singular_everywhere:
         what = "b(x)" if m == 1 else "the decoupling matrix B(x)"
         raise RelativeDegreeError(
@@ -1089,7 +1101,7 @@ def _equilibrium_operating_point(plant: Plant, notes: list) -> Plant:
         else:
             hint = (f"the equilibrium with the same outputs is operating_point {_fmt_point(xs, xe)}, "
                     f"operating_input {_fmt_point(us, ue)}")
-        raise AnalysisError(f"{here} is not an equilibrium of the nominal model ({bad}); {hint}")
+        raise AnalysisError(f"{here} is not an equilibrium of the nominal model ({residuals}); {hint}")
     notes.append(f"operating point refined to the exact equilibrium {_fmt_point(xs, xe)}, "
                  f"{_fmt_point(us, ue)} (given {_fmt_point(xs, x0)}, {_fmt_point(us, u0)})")
     from dataclasses import replace

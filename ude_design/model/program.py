@@ -221,6 +221,8 @@ class Tape:
     def __init__(self, prefix: str = "w", limit: int | None = None):
         self.prefix = prefix
         self.limit = limit
+        #: (output, derivative) being taken, set by the analysis for its messages
+        self.position: tuple[int, int] = (0, 0)
         self._defs: dict = {}
         self._lookup: dict = {}
         self._tangents: dict = {}

@@ -66,7 +66,7 @@ from typing import Iterable, Iterator
 from .errors import OutputError
 
 __all__ = ["MANIFEST", "output_folder", "check_output_target", "record_entries", "write_failure",
-           "WRITE_ERRNOS",
+           "WRITE_ERRNOS", "atomic_write", "temporary_name",
            "remove_own_entries"]
 
 #: The manifest every output folder holds: what the verb wrote there.
@@ -86,6 +86,28 @@ def _why(exc: OSError) -> str:
 WRITE_ERRNOS = frozenset(getattr(errno, name) for name in
                          ("ENOSPC", "EDQUOT", "EFBIG", "EROFS", "EIO")
                          if hasattr(errno, name))
+
+
+def temporary_name(path: Path) -> Path:
+    """The name :func:`atomic_write` writes ``path`` under first: ``.NAME.PID.tmp`` beside it."""
+    return path.with_name(f".{path.name}.{os.getpid()}.tmp")
+
+
+def atomic_write(path: Path, write) -> None:
+    """``write(tmp)`` into :func:`temporary_name` of ``path``, then rename it into place.
+
+    A write that fails (a full disk, a quota, a read-only file system) removes the
+    temporary file and raises the one-line :class:`OutputError` of :func:`write_failure`."""
+    tmp = temporary_name(path)
+    try:
+        write(tmp)
+        tmp.replace(path)
+    except OSError as exc:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        raise write_failure(exc, path) from None
 
 
 def write_failure(exc: OSError, path, tmp=None) -> OutputError:

@@ -325,12 +325,10 @@ def write_report(result, out_dir: str | Path | None = None) -> list:
         figs = _figures(result, sm)
     # listed in the campaign folder's manifest before they are written (ude_design.outdir)
     # (with the temporary names of _atomic, so that a kill mid-write leaves nothing unlisted)
-    import os
-
-    from ..outdir import record_entries
+    from ..outdir import record_entries, temporary_name
     own = ["report.md", *(f"{name}_robustness_{key}.png" for key, _, _ in figs)]
     record_entries(out, verb="robustness",
-                   files=[*own, *(f".{fn}.{os.getpid()}.tmp" for fn in own)])
+                   files=[*own, *(temporary_name(out / fn).name for fn in own)])
     paths = []
     for key, fig, _ in figs:
         p = out / f"{name}_robustness_{key}.png"
@@ -408,21 +406,9 @@ def write_report(result, out_dir: str | Path | None = None) -> list:
 
 
 def _atomic(path: Path, write) -> None:
-    """``write(tmp)`` into a temporary file beside ``path``, then rename it into place. A
-    write that fails (a full disk) removes the temporary file and is an ``OutputError``."""
-    import os
-
-    from ..outdir import write_failure
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        write(tmp)
-        tmp.replace(path)
-    except OSError as exc:
-        try:
-            tmp.unlink()
-        except OSError:
-            pass
-        raise write_failure(exc, path) from None
+    """``write(tmp)``, then renamed into place (:func:`ude_design.outdir.atomic_write`)."""
+    from ..outdir import atomic_write
+    atomic_write(path, write)
 
 
 def _legend(ax, **kw) -> None:

@@ -55,8 +55,8 @@ import numpy as np
 from ... import __version__
 from ...errors import OutputError, SimulationError, UdeDesignError
 from ...model.plantfile import PlantFile, load_plant_file, parse_plant_file, resolve_plant_source
-from ...outdir import (MANIFEST, check_output_target, record_entries, remove_own_entries,
-                       write_failure)
+from ...outdir import (MANIFEST, atomic_write, check_output_target, record_entries,
+                       remove_own_entries, temporary_name, write_failure)
 from ..scenario import Scenario, cases_from_table, scenario_from_table
 from .context import DesignContext
 from .draws import sample_values
@@ -204,31 +204,13 @@ def _ckpt_dir(out: Path) -> Path:
 VERB = "robustness"
 
 
-def _listed_tmp(out: Path, path: Path) -> Path:
-    """The temporary name of ``path``, and both names recorded in ``out``'s manifest
-    before anything is written (an interrupted campaign leaves nothing unlisted)."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    record_entries(out, verb=VERB, files=[path.relative_to(out).as_posix(),
-                                          tmp.relative_to(out).as_posix()])
-    return tmp
-
-
 def _write_text(path: Path, text: str, out: Path) -> None:
-    """Write ``text`` to ``path`` atomically (a temporary file beside it, listed in the
-    folder's manifest, then a rename).
-
-    A failed write (a full disk, a quota, a read-only file system) removes the
-    temporary file and raises :class:`OutputError` naming ``path``."""
-    tmp = _listed_tmp(out, path)
-    try:
-        tmp.write_text(text)
-        tmp.replace(path)
-    except OSError as exc:
-        try:
-            tmp.unlink()
-        except OSError:
-            pass
-        raise write_failure(exc, path) from None
+    """Write ``text`` to ``path`` atomically (:func:`ude_design.outdir.atomic_write`), both
+    names recorded in ``out``'s manifest before anything is written (an interrupted
+    campaign leaves nothing unlisted); a failed write is one line naming ``path``."""
+    record_entries(out, verb=VERB, files=[path.relative_to(out).as_posix(),
+                                          temporary_name(path).relative_to(out).as_posix()])
+    atomic_write(path, lambda tmp: tmp.write_text(text))
 
 
 def _write_json(path: Path, obj, out: Path) -> None:

@@ -43,18 +43,24 @@ def _jacobians(plant):
     return A, B
 
 
+def _given_or_operating(plant, symbols, point) -> np.ndarray:
+    """Per symbol: its ``[plant.scales]`` entry, else ``|point|`` when not zero, else NaN."""
+    given = dict(plant.scales)
+    op = np.abs(np.array([float(v) for v in point]))
+    out = np.full(len(symbols), np.nan)
+    for i, sym in enumerate(symbols):
+        if str(sym) in given:
+            out[i] = float(given[str(sym)])
+        elif op[i] > 0 and np.isfinite(op[i]):
+            out[i] = op[i]
+    return out
+
+
 def state_scales(plant) -> np.ndarray:
     """One positive typical magnitude per state (module docstring)."""
     import scipy.linalg
     n = plant.n
-    given = dict(plant.scales)
-    x0 = np.abs(np.array([float(v) for v in plant.operating_point]))
-    out = np.full(n, np.nan)
-    for i, x in enumerate(plant.states):
-        if str(x) in given:
-            out[i] = float(given[str(x)])
-        elif x0[i] > 0 and np.isfinite(x0[i]):
-            out[i] = x0[i]
+    out = _given_or_operating(plant, plant.states, plant.operating_point)
     missing = np.isnan(out)
     if missing.any():
         A, _ = _jacobians(plant)
@@ -82,15 +88,7 @@ def plant_rate(plant) -> float | None:
 
 def input_scales(plant) -> np.ndarray:
     """One positive typical magnitude per input (module docstring)."""
-    m = plant.m
-    given = dict(plant.scales)
-    u0 = np.abs(np.array([float(v) for v in plant.operating_input]))
-    out = np.full(m, np.nan)
-    for j, u in enumerate(plant.inputs):
-        if str(u) in given:
-            out[j] = float(given[str(u)])
-        elif u0[j] > 0 and np.isfinite(u0[j]):
-            out[j] = u0[j]
+    out = _given_or_operating(plant, plant.inputs, plant.operating_input)
     if np.isnan(out).any():
         _, B = _jacobians(plant)
         rate = plant_rate(plant)

@@ -5,6 +5,8 @@
 >>> ctl.init([0.1])
 0
 >>> rc, u, d_hat = ctl.step([0.1], [0.0, 0.0, 0.0])
+>>> ctl.init_bumpless([0.1], [0.0])                # as if u = 0 had been applied
+0
 
 Arrays are numpy arrays in the library's precision; every call returns the C
 return code (bit flags, see the header).
@@ -111,6 +113,12 @@ class Controller:
             f.argtypes = args
             f.restype = ctypes.c_int
             setattr(self, f"_{fn}", f)
+        self._init_bumpless = None
+        if manifest.get("init_bumpless"):
+            f = getattr(self._lib, f"{self.name}_init_bumpless")
+            f.argtypes = [ctypes.POINTER(State), ptr, ptr]
+            f.restype = ctypes.c_int
+            self._init_bumpless = f
         self._u = np.zeros(self.nu, self.dtype)
         self._d = np.zeros(self.ny, self.dtype)
 
@@ -147,6 +155,24 @@ class Controller:
     def init(self, meas0) -> int:
         m = self._arr(meas0, self.nmeas, "meas0")
         return int(self._init(ctypes.byref(self.state), self._p(m)))
+
+    def init_bumpless(self, meas0, u_applied) -> int:
+        """Start as if the controller had run with ``u_applied`` held (the C's
+        ``<name>_init_bumpless``, :mod:`ude_design.design.bumpless`); the return code
+        has ``CLAMPED`` (32) when ``u_applied`` was outside the saturation limits.
+
+        Raises
+        ------
+        SimulationError
+            The library has no bumpless start (``iol``: no controller state).
+        """
+        if self._init_bumpless is None:
+            raise SimulationError(f"{self.name}: the library has no init_bumpless ("
+                                  f"{self.manifest.get('structure')} has no controller state to "
+                                  "start bumplessly; use init)")
+        m = self._arr(meas0, self.nmeas, "meas0")
+        ua = self._arr(u_applied, self.nu, "u_applied")
+        return int(self._init_bumpless(ctypes.byref(self.state), self._p(m), self._p(ua)))
 
     def output(self, meas, ref):
         m = self._arr(meas, self.nmeas, "meas")

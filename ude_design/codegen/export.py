@@ -164,6 +164,7 @@ def _facts(design, graph: ControllerGraph, precision: str) -> dict:
         "restart_at": RESTART_AT,
         "uses_ref_last": bool(c.uses_ref_in_update),
         "meas_fallback": structures.of(design).meas_fallback,
+        "init_bumpless": graph.bumpless is not None,
         "plant": {
             "dynamics": {str(x): sp.sstr(e) for x, e in zip(plant.states, plant.dynamics)},
             "outputs": [sp.sstr(o) for o in plant.outputs],
@@ -424,6 +425,10 @@ def _header(design, graph, precision, f) -> str:
         f"#define {NAME}_ERR_NUMERIC  4  /* a computed u, d_hat or next state (or u_applied) is not finite */",
         f"#define {NAME}_ERR_SINGULAR 8  /* iol, iol_ude: det B(x) near zero */",
         f"#define {NAME}_RESTARTED    16 /* with ERR_NUMERIC: the state was restarted from meas */",
+        f"#define {NAME}_CLAMPED      32 /* init_bumpless: u_applied was outside the saturation limits */",
+        "",
+        f"#define {NAME}_HAS_INIT_BUMPLESS {1 if graph.bumpless is not None else 0}"
+        "  /* init_bumpless is defined (see below) */",
         "",
         f"#ifndef {NAME}_RESTART_AT",
         f"#define {NAME}_RESTART_AT {f['restart_at']}  /* consecutive numeric faults before a restart */",
@@ -449,6 +454,7 @@ def _header(design, graph, precision, f) -> str:
         "",
         "/* Start (or restart); *s untouched unless OK (ERR_MEAS: meas0 not finite). */",
         f"int {name}_init({name}_state *s, const {name}_real meas0[]);",
+        *_bumpless_declaration(name, graph),
         "/* The control for this sample, no side effects; d_hat may be NULL. */",
         f"int {name}_output(const {name}_state *s, const {name}_real meas[], const {name}_real ref[],",
         f"                  {name}_real u[], {name}_real d_hat[]);",
@@ -606,6 +612,8 @@ def _source(design, graph: ControllerGraph, precision: str, f) -> str:
     if f["uses_ref_last"]:
         out += each("    ", "NREF", f"s->ref_last[i] = {Z};")
     out += ["    s->faults = 0UL;", "    s->numeric_run = 0UL;", f"    return {NAME}_OK;", "}", ""]
+    if graph.bumpless is not None:
+        out += _bumpless_source(design, graph, precision, f, each, fin, block)
     out += ["/* A sample that committed nothing because a computed value was not finite:",
             f" * count it; after {NAME}_RESTART_AT in a row, restart as init(meas), faults kept. */",
             f"static int {name}_num_fault({name}_state *s, const {R} meas[], int rc)", "{",
@@ -739,6 +747,61 @@ def _source(design, graph: ControllerGraph, precision: str, f) -> str:
 
 
 _UNROLL = 8
+
+
+def _bumpless_declaration(name: str, graph) -> list:
+    """The header's lines of ``init_bumpless`` (or why there is none)."""
+    if graph.bumpless is None:
+        why = _c_comment(graph.bumpless_refused or "no bumpless start")
+        return [f"/* No {name}_init_bumpless ({name.upper()}_HAS_INIT_BUMPLESS is 0): {why} */"]
+    return [
+        "/* Start bumplessly, as if the controller had run with u_applied held: the first",
+        " * u equals u_applied (clamped to the saturation limits: the return code then has",
+        f" * CLAMPED) when ref is at rest on the measured output, as {name}_ref_init(&rs, y)",
+        " * puts the setpoint filter; the estimator at its steady state for meas0 and",
+        " * u_applied (docs/c-api.md). *s untouched unless OK or CLAMPED (ERR_MEAS: meas0",
+        " * not finite; ERR_NUMERIC: u_applied or the state computed from it not finite). */",
+        f"int {name}_init_bumpless({name}_state *s, const {name}_real meas0[],",
+        f"                     const {name}_real u_applied[]);",
+    ]
+
+
+def _bumpless_source(design, graph, precision: str, f, each, fin, block) -> list:
+    """``<name>_init_bumpless`` (:mod:`ude_design.design.bumpless`)."""
+    name, NAME = f["name"], f["name"].upper()
+    R = f"{name}_real"
+    nm, nu, ny, ns, nr = f["nmeas"], f["nu"], f["ny"], f["nstate"], f["nref"]
+    out = [f"int {name}_init_bumpless({name}_state *s, const {R} meas0[],",
+           f"                     const {R} u_applied[])", "{", "    int i;",
+           f"    int rc = {NAME}_OK;",
+           f"    {R} ua[{NAME}_NU], x0[{NAME}_NSTATE], dh[{NAME}_NY], rb[{NAME}_NREF];",
+           f"    if (!{fin('meas0', 'NMEAS')}) {{", f"        return {NAME}_ERR_MEAS;", "    }",
+           f"    if (!{fin('u_applied', 'NU')}) {{", f"        return {NAME}_ERR_NUMERIC;", "    }"]
+    out += each("    ", "NU", "ua[i] = u_applied[i];")
+    for i, (lo, hi) in enumerate(design.saturation or ()):
+        L_ = literal(lo, precision, f"the lower saturation limit of u[{i}]")
+        H_ = literal(hi, precision, f"the upper saturation limit of u[{i}]")
+        out += [f"    if (ua[{i}] < {L_}) {{", f"        ua[{i}] = {L_};", f"        rc |= {NAME}_CLAMPED;",
+                f"    }} else if (ua[{i}] > {H_}) {{", f"        ua[{i}] = {H_};",
+                f"        rc |= {NAME}_CLAMPED;", "    }"]
+    out += block(graph.bumpless, [[f"meas0[{i}]" for i in range(nm)], [f"ua[{i}]" for i in range(nu)]],
+                 [[f"x0[{i}]" for i in range(ns)], [f"dh[{i}]" for i in range(ny)],
+                  [f"rb[{i}]" for i in range(nr)]], "b")
+    ok = f"{fin('x0', 'NSTATE')} && {fin('dh', 'NY')}"
+    if f["uses_ref_last"]:
+        ok += f" && {fin('rb', 'NREF')}"
+    out += [f"    if (!({ok})) {{", f"        return {NAME}_ERR_NUMERIC;", "    }"]
+    out += each("    ", "NSTATE", "s->x[i] = x0[i];")
+    out += each("    ", "NU", "s->u_last[i] = ua[i];")
+    out += each("    ", "NY", "s->d_hat_last[i] = dh[i];")
+    if f["uses_meas_last"]:
+        out += each("    ", "NMEAS", "s->meas_last[i] = meas0[i];")
+    if f["uses_ref_last"]:
+        out += each("    ", "NREF", "s->ref_last[i] = rb[i];")
+    else:
+        out += ["    (void)rb;"]
+    out += ["    s->faults = 0UL;", "    s->numeric_run = 0UL;", "    return rc;", "}", ""]
+    return out
 
 
 def _finite_macros(name: str, used: set) -> str:

@@ -13,6 +13,9 @@ fifth where a design needs it):
     observer exactly as in a careful hand-written step.
 ``predict(x, ref, ua) -> (x_next, d_hat)``  an observer's update with a bad
     measurement, for methods other than Euler only (``DiscreteStep.x_next_nocorr``).
+``bumpless(meas0, ua) -> (x0, d_hat, ref)``  the bumpless start
+    (:mod:`ude_design.design.bumpless`); None without a controller state (``iol``),
+    ``bumpless_refused`` then says why.
 
 Input and output order is fixed explicitly (controller-model order), so the
 graph, and the C printed from it, is deterministic.
@@ -47,6 +50,8 @@ class ControllerGraph:
     nu: int
     ny: int
     predict: ca.Function | None = None
+    bumpless: ca.Function | None = None
+    bumpless_refused: str | None = None
 
 
 def _inputs(groups):
@@ -97,6 +102,18 @@ def build_graph(design) -> ControllerGraph:
         predict = _function("predict", [("x", x), ("ref", ref), ("ua", ua)],
                             [list(st.x_next_nocorr), list(st.d_hat_nocorr)], Program((), ()),
                             ["x_next", "d_hat"])
+    from ..design.bumpless import bumpless_start
+    from ..errors import DesignError
+    bumpless, refused = None, None
+    try:
+        b = bumpless_start(design)
+    except DesignError as exc:
+        refused = str(exc)
+    else:
+        bumpless = _function("bumpless", [("meas0", meas), ("ua", ua)],
+                             [list(b.state), list(b.d_hat), list(b.ref)], b.base,
+                             ["x0", "d_hat", "ref"])
     return ControllerGraph(design=design, step=st, init=init, output=output, update=update,
                            fused=fused, nstate=len(x), nmeas=len(meas), nref=len(ref),
-                           nu=len(ua), ny=len(st.d_hat), predict=predict)
+                           nu=len(ua), ny=len(st.d_hat), predict=predict, bumpless=bumpless,
+                           bumpless_refused=refused)

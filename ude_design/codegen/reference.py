@@ -46,6 +46,11 @@ class ReferenceController:
         self._f_all = _lambdify(syms, flat)
         self._f_init = _lambdify(list(c.meas), Program(st.base.assignments, st.init).pruned().inline())
         self.has_singular = st.singular is not None
+        self._f_bumpless = None
+        if c.nstate:
+            from ..design.bumpless import bumpless_start
+            b = bumpless_start(design)
+            self._f_bumpless = _lambdify([*b.meas, *b.ua], b.program().inline()[:c.nstate])
         self.singular_threshold = c.singular_threshold
 
     def _eval(self, x, meas, ref, ua):
@@ -64,6 +69,17 @@ class ReferenceController:
     def init(self, meas0) -> np.ndarray:
         vals = self._f_init(*np.asarray(meas0, float))
         return np.array([float(v) for v in vals]) if self.nstate else np.zeros(0)
+
+    def init_bumpless(self, meas0, u_applied) -> np.ndarray:
+        """The state of the bumpless start (:mod:`ude_design.design.bumpless`), with
+        ``u_applied`` clamped to the saturation limits."""
+        if self._f_bumpless is None:
+            from ..errors import DesignError
+            raise DesignError(f"{self.design.structure} has no controller state to start "
+                              "bumplessly: its u follows from the measurement alone")
+        ua = self.saturate(np.asarray(u_applied, float))
+        vals = self._f_bumpless(*np.asarray(meas0, float), *ua)
+        return np.array([float(v) for v in vals])
 
     def output_raw(self, x, meas, ref):
         """``(u before saturation, d_hat, det B or None)``."""

@@ -49,7 +49,7 @@ class BumplessStart:
     Attributes
     ----------
     base : Program
-        Shared assignments (the reference at rest on the measurement first).
+        Shared assignments (of the measurement and ``ua`` only).
     state, d_hat, ref : tuple of sympy.Expr
         The controller state, its ``d_hat`` and the reference at rest on the
         measured output (``r_i = y_i``, derivatives 0).
@@ -109,18 +109,26 @@ def bumpless_start(design) -> BumplessStart:
     n, m = c.nstate, len(c.ua)
     S = sp.Matrix(c.s)
     ref_b = bumpless_reference(design)
-    # the reference symbols become assignments of the measurement (first, as the shared
-    # assignments use them); the assignments that depend on the state are inlined (as in
-    # discretize: their terms are part of the constant matrices)
+    # the assignments that depend on the state or the reference are inlined (as in
+    # discretize: their terms are part of the constant matrices), the reference at rest
+    # on the measurement substituted
     states, inline = set(c.s), {}
+    at_rest = dict(zip(c.ref, ref_b))
     for sym, e in c.base.assignments:
         e = sp.sympify(e).xreplace(inline)
-        if e.free_symbols & states:
-            inline[sym] = e
+        if e.free_symbols & (states | set(c.ref)):
+            inline[sym] = e.xreplace(at_rest)
     kept = tuple((w, e) for w, e in c.base.assignments if w not in inline)
-    U = sp.Matrix([sp.sympify(e).xreplace(inline) for e in c.u])
-    F = sp.Matrix([sp.sympify(e).xreplace(inline) for e in c.sdot])
-    D = [sp.sympify(e).xreplace(inline) for e in c.d_hat]
+    U = sp.Matrix([sp.sympify(e).xreplace(inline).xreplace(at_rest) for e in c.u])
+    F = sp.Matrix([sp.sympify(e).xreplace(inline).xreplace(at_rest) for e in c.sdot])
+    D = [sp.sympify(e).xreplace(inline).xreplace(at_rest) for e in c.d_hat]
+    # exact arithmetic: a float of the design (an exact design's gains) as the rational
+    # it is, so that the terms of the solution cancel exactly where they should
+    floats: set = set()
+    for e in (*U, *F):
+        floats |= e.atoms(sp.Float)
+    exact = {f: sp.Rational(repr(float(f))) for f in floats}
+    U, F = U.xreplace(exact), F.xreplace(exact)
     Cu, A = U.jacobian(S), F.jacobian(S)
     zero = {si: sp.Integer(0) for si in c.s}
     if any(e.free_symbols & states for e in Cu) or any(e.free_symbols for e in A):
@@ -138,9 +146,15 @@ def bumpless_start(design) -> BumplessStart:
         sym = sp.Symbol(f"bl_{prefix}{k}", real=True)
         extra.append((sym, expr))
         return sym
-    Cs = sp.Matrix(m, n, lambda i, j: named(Cu[i, j], "c"))
-    H = sp.Matrix(n, 1, lambda i, _: named(h[i], "h"))
-    G = sp.Matrix(m, 1, lambda i, _: named(c.ua[i] - g[i], "g"))
+    # with a constant C (every structure but iol_ude) the right-hand sides stay written
+    # out: the solution then expands to exact rational coefficients, in which the
+    # observer's steady state y_hat = y comes out as y itself, not as a sum of large
+    # terms that cancels only in exact arithmetic (a float build would see the rounding);
+    # with iol_ude's C(meas) = -B(x)^-1 (...) everything is named, so the solve is small
+    numeric = all(e.is_number for e in Cu)
+    Cs = Cu if numeric else sp.Matrix(m, n, lambda i, j: named(Cu[i, j], "c"))
+    H = h if numeric else sp.Matrix(n, 1, lambda i, _: named(h[i], "h"))
+    G = (sp.Matrix(c.ua) - g) if numeric else sp.Matrix(m, 1, lambda i, _: named(c.ua[i] - g[i], "g"))
     AtA = A.T * A
     K = sp.zeros(n + m, n + m)
     K[:n, :n] = AtA
@@ -154,12 +168,10 @@ def bumpless_start(design) -> BumplessStart:
     if sol is None or any(e.has(sp.nan, sp.zoo, sp.oo) for e in sol):
         raise DesignError(f"{design.structure}: the bumpless start is not unique (the control "
                           "does not fix the states the steady state leaves free)")
-    numeric = all(e.is_number for e in Cs)
     x_b = [sp.expand(sol[i]) if numeric else sol[i] for i in range(n)]
     xs = [named(e, "x") for e in x_b]
     at = dict(zip(c.s, xs))
     d_b = [sp.sympify(e).xreplace(at) for e in D]
-    ref_assign = tuple(zip(c.ref, ref_b))
-    base = Program(ref_assign + kept + tuple(extra), ())
-    return BumplessStart(base=base, state=tuple(xs), d_hat=tuple(d_b), ref=tuple(c.ref),
+    base = Program(kept + tuple(extra), ())
+    return BumplessStart(base=base, state=tuple(xs), d_hat=tuple(d_b), ref=tuple(ref_b),
                          meas=tuple(c.meas), ua=tuple(c.ua))

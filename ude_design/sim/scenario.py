@@ -19,6 +19,8 @@
     quantization = { theta = 4096 } # encoder counts per revolution, per output
     seed = 1
     expect = "unstable"             # optional: the case is meant to diverge (run FAILs if not)
+    start = "bumpless"              # or "cold": init_bumpless at the operating input u0
+                                    # (default), or init (d_hat(0) = 0, u_last = 0)
 
     [[simulation.cases]]            # named cases for `ude-design report`
     name = "fig3_uncertain"
@@ -52,15 +54,17 @@ from ..model.program import _drop_dirac
 from .setpoint import setpoint_filter_reference, unit_text
 
 __all__ = ["Scenario", "scenario_from_table", "cases_from_table", "Reference", "default_perturbation",
-           "EXPECT"]
+           "EXPECT", "STARTS"]
 
 T_SYM = sp.Symbol("t", real=True)
 DEG = sp.Symbol("deg", real=True)
 _SIM_KEYS = {"duration", "substeps", "plant", "initial_state", "reference", "reference_derivatives",
-             "transient", "noise", "quantization", "seed", "cases", "expect"}
+             "transient", "noise", "quantization", "seed", "cases", "expect", "start"}
 
 #: ``expect`` values: what the case's simulation is meant to show.
 EXPECT = ("stable", "unstable")
+#: ``start`` values: how the controller starts (docs/simulation.md, "The start").
+STARTS = ("bumpless", "cold")
 _CASE_KEYS = (_SIM_KEYS - {"cases"}) | {"name", "title", "structure", "observer_poles",
                                          "outer_poles", "tau", "sample_time", "discretization",
                                          "implemented_poles", "observer_form"}
@@ -114,6 +118,7 @@ class Scenario:
     seed: int
     overrides: dict = field(default_factory=dict)
     expect: str | None = None
+    start: str = "bumpless"
 
     def to_dict(self) -> dict:
         return {
@@ -125,7 +130,7 @@ class Scenario:
             "transient": self.transient, "noise": list(self.noise),
             "quantization": list(self.quantization), "seed": self.seed,
             "overrides": {k: v for k, v in self.overrides.items()},
-            "expect": self.expect,
+            "expect": self.expect, "start": self.start,
         }
 
 
@@ -252,12 +257,16 @@ def _build(t: Mapping, plant, name: str, title: str, overrides: dict) -> Scenari
     expect = t.get("expect")
     if expect is not None and expect not in EXPECT:
         raise SimulationError(f"{where}.expect must be one of {', '.join(EXPECT)}, got {expect!r}")
+    start = t.get("start", "bumpless")
+    if start not in STARTS:
+        raise SimulationError(f"{where}.start must be one of {', '.join(STARTS)}, got {start!r}")
     seed = int(_num(t.get("seed", 1), f"{where}.seed", positive=False, integer=True))
     if seed < 0:
         raise SimulationError(f"{where}.seed must be a non-negative integer, got {seed}")
     return Scenario(name=name, title=title, duration=dur, substeps=sub, plant=which,
                     initial_state=tuple(x0), references=refs, transient=transient, noise=noise,
-                    quantization=quant, seed=seed, overrides=overrides, expect=expect)
+                    quantization=quant, seed=seed, overrides=overrides, expect=expect,
+                    start=start)
 
 
 def default_perturbation(plant) -> float:

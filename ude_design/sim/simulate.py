@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import json
 import subprocess
 import tempfile
 from dataclasses import dataclass
@@ -130,8 +131,9 @@ def meas_output_map(design) -> list:
     return out
 
 
-def harness_source(design, name: str, which: str) -> str:
-    """C source of the closed-loop harness for ``design``'s library ``name``."""
+def harness_source(design, name: str, which: str, bumpless: bool = False) -> str:
+    """C source of the closed-loop harness for ``design``'s library ``name``
+    (``bumpless``: the library has ``init_bumpless``, used when ``u_start`` is given)."""
     plant = design.plant
     rhs, out = _rhs_function(plant, which)
     meas = _meas_function(design, which)
@@ -158,7 +160,8 @@ def harness_source(design, name: str, which: str) -> str:
     src += [
         "long ude_sim(const double *x0, long n, int sub, double T, const double *ref,",
         "             const double *noise, const double *qstep, double blowup,",
-        "             double *X, double *Y, double *U, double *D, double *S, double *M, int *RC)",
+        "             double *X, double *Y, double *U, double *D, double *S, double *M, int *RC,",
+        "             const double *u_start)",
         "{",
         f"    {name}_state st;",
         f"    {R} m[{NAME}_NMEAS], r[{NAME}_NREF], u[{NAME}_NU], d[{NAME}_NY];",
@@ -166,7 +169,7 @@ def harness_source(design, name: str, which: str) -> str:
         "    long k; int i, j;",
         "    double h = T / (double)sub;",
         f"    for (i = 0; i < {n}; ++i) x[i] = x0[i];",
-        f"    for (i = 0; i < {NAME}_NU; ++i) uu[i] = 0.0;",
+        f"    for (i = 0; i < {NAME}_NU; ++i) uu[i] = u_start ? u_start[i] : 0.0;",
         f"    for (i = 0; i < {n}; ++i) X[i] = x[i];",
         "    for (k = 0; k < n; ++k) {",
         "        double t = (double)k * T;",
@@ -178,7 +181,12 @@ def harness_source(design, name: str, which: str) -> str:
         f"            m[i] = ({R})xm[i];",
         f"            M[k * {NAME}_NMEAS + i] = xm[i];",
         "        }",
-        f"        if (k == 0 && {name}_init(&st, m) != 0) return -1;",
+        *([f"        if (k == 0 && u_start) {{",
+           f"            {R} ub[{NAME}_NU];",
+           f"            for (i = 0; i < {NAME}_NU; ++i) ub[i] = ({R})u_start[i];",
+           f"            if (({name}_init_bumpless(&st, m, ub) & ~{NAME}_CLAMPED) != 0) return -1;",
+           "        }"] if bumpless else []),
+        f"        if (k == 0 && {'!u_start && ' if bumpless else ''}{name}_init(&st, m) != 0) return -1;",
         f"        for (i = 0; i < {NAME}_NREF; ++i) r[i] = ({R})ref[k * {NAME}_NREF + i];",
     ]
     if has_x:
@@ -290,12 +298,13 @@ class Simulator:
                 write_library(generate_library(design, precision), ld)
             else:
                 ld = Path(lib_dir)
-            so = _build(ld, harness_source(design, name, which), name, cache)
+            self.bumpless = bool(json.loads((ld / "manifest.json").read_text()).get("init_bumpless"))
+            so = _build(ld, harness_source(design, name, which, self.bumpless), name, cache)
         self._lib = ctypes.CDLL(str(so))
         fn = self._lib.ude_sim
         dp = ctypes.POINTER(ctypes.c_double)
         fn.argtypes = [dp, ctypes.c_long, ctypes.c_int, ctypes.c_double, dp, dp, dp, ctypes.c_double,
-                       dp, dp, dp, dp, dp, dp, ctypes.POINTER(ctypes.c_int)]
+                       dp, dp, dp, dp, dp, dp, ctypes.POINTER(ctypes.c_int), dp]
         fn.restype = ctypes.c_long
         self._fn = fn
         self._dp = dp
@@ -347,9 +356,14 @@ class Simulator:
 
         def p(a):
             return a.ctypes.data_as(dp)
+        # the bumpless start at the operating input u0 (a library without a controller
+        # state, iol, has nothing to set: its start is init's)
+        u_start = (np.ascontiguousarray([float(v) for v in plant.operating_input], dtype=float)
+                   if scenario.start == "bumpless" and self.bumpless else None)
         done = self._fn(p(x0), N, scenario.substeps, T, p(ref), p(noise), p(qstep), BLOWUP,
                         p(X), p(Y), p(U), p(D), p(S), p(M),
-                        RC.ctypes.data_as(ctypes.POINTER(ctypes.c_int)))
+                        RC.ctypes.data_as(ctypes.POINTER(ctypes.c_int)),
+                        p(u_start) if u_start is not None else None)
         if done < 0:
             raise SimulationError("the controller refused the first measurement (not finite)")
         done = int(done)

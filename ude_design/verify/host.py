@@ -47,6 +47,7 @@ The ``[verify]`` table of a plant file sets the sampling box (defaults)::
     # duration = 2.0     # closed loop (s); when given, it replaces closed_loop_samples
     substeps = 4         # RK4 steps per sample
     initial_state = { phi = 0.1 }   # default: [simulation]'s initial state
+    start = "bumpless"   # or "cold"; default: [simulation]'s start (docs/simulation.md)
 """
 
 from __future__ import annotations
@@ -81,7 +82,7 @@ LOOP_BOUND = {"double": 1e-9, "float": 1e-3}
 #: The host float replay passes within this multiple of the PIL bounds.
 REPLAY_MARGIN = 1.0
 _KEYS = {"samples", "seed", "meas_range", "state_range", "dhat_range", "ref_range", "u_range",
-         "duration", "substeps", "initial_state", "closed_loop_samples"}
+         "duration", "substeps", "initial_state", "closed_loop_samples", "start"}
 
 
 @dataclass(frozen=True)
@@ -97,6 +98,7 @@ class VerifySettings:
     substeps: int = 4
     closed_loop_samples: int = 5000
     initial_state: tuple = ()
+    start: str = "bumpless"
 
     @staticmethod
     def from_plant_file(pf) -> "VerifySettings":
@@ -104,10 +106,12 @@ class VerifySettings:
         from ..sim.scenario import scenario_from_table
         scenario = scenario_from_table(pf.simulation, pf.plant)
         return VerifySettings.from_table(pf.verify, pf.plant,
-                                         simulation_initial_state=scenario.initial_state)
+                                         simulation_initial_state=scenario.initial_state,
+                                         simulation_start=scenario.start)
 
     @staticmethod
-    def from_table(table: Mapping | None, plant, *, simulation_initial_state=None) -> "VerifySettings":
+    def from_table(table: Mapping | None, plant, *, simulation_initial_state=None,
+                   simulation_start: str | None = None) -> "VerifySettings":
         """Read ``[verify]``; ``initial_state`` defaults to ``simulation_initial_state``
         (the ``[simulation]`` scenario's) when given, else to the operating point with
         the default perturbation of :func:`ude_design.sim.scenario.default_perturbation`."""
@@ -144,6 +148,11 @@ class VerifySettings:
             from ..sim.scenario import default_perturbation
             x0[0] += default_perturbation(plant)
         kw["initial_state"] = tuple(x0)
+        from ..sim.scenario import STARTS
+        start = t.get("start", simulation_start or "bumpless")
+        if start not in STARTS:
+            raise VerificationError(f"[verify].start must be one of {', '.join(STARTS)}, got {start!r}")
+        kw["start"] = start
         return VerifySettings(**kw)
 
 
@@ -475,7 +484,8 @@ def closed_loop(design, ctl, settings: VerifySettings | None = None, *, stable: 
     ref = ReferenceController(design)
     x0 = np.array(settings.initial_state, float)
     r = np.array(operating_reference(design))
-    runs, diverged = _closed_loop_runs(design, ctl, plant, ref, x0, r, N, settings.substeps)
+    runs, diverged = _closed_loop_runs(design, ctl, plant, ref, x0, r, N, settings.substeps,
+                                       settings.start)
     note = ""
     if not diverged and _at_rest(runs[1]):
         # started at an equilibrium the loop never leaves (u constant, often 0): the two
@@ -484,7 +494,8 @@ def closed_loop(design, ctl, settings: VerifySettings | None = None, *, stable: 
         from ..sim.scenario import default_perturbation
         x1 = np.array([float(v) for v in design.plant.operating_point], float)
         x1[0] += default_perturbation(design.plant)
-        runs, diverged = _closed_loop_runs(design, ctl, plant, ref, x1, r, N, settings.substeps)
+        runs, diverged = _closed_loop_runs(design, ctl, plant, ref, x1, r, N, settings.substeps,
+                                           settings.start)
         note = ("[verify].initial_state is an equilibrium the loop stays at (u constant): run "
                 "from the operating point with the first state disturbed (as [simulation]'s "
                 "default) instead")
@@ -504,20 +515,25 @@ def _at_rest(run) -> bool:
                for a in run)
 
 
-def _closed_loop_runs(design, ctl, plant, ref, x0, r, N, substeps):
-    """``([(U, Y, D) of the C, (U, Y, D) of the reference], reference diverged)``."""
+def _closed_loop_runs(design, ctl, plant, ref, x0, r, N, substeps, start="cold"):
+    """``([(U, Y, D) of the C, (U, Y, D) of the reference], reference diverged)``;
+    ``start = "bumpless"`` starts both at the operating input (a design without a
+    controller state, iol, has nothing to set: init)."""
     T = design.sample_time
     runs = []
     diverged = False
+    bumpless = start == "bumpless" and bool(ctl.manifest.get("init_bumpless"))
+    u0 = np.array([float(v) for v in design.plant.operating_input], float)
     for which in ("c", "ref"):
         x = x0.copy()
-        u_prev = np.zeros(design.plant.m)
+        u_prev = u0.copy() if bumpless else np.zeros(design.plant.m)
         meas = plant.measure(x, 0.0, u_prev)
         if which == "c":
-            if ctl.init(meas) != 0:
+            rc = ctl.init_bumpless(meas, u0) & ~32 if bumpless else ctl.init(meas)
+            if rc != 0:
                 raise VerificationError("the C library refused the initial measurement")
         else:
-            s = ref.init(meas)
+            s = ref.init_bumpless(meas, u0) if bumpless else ref.init(meas)
         U = np.zeros((N, design.plant.m))
         Y = np.zeros((N, design.plant.m))
         D = np.zeros((N, design.plant.m))

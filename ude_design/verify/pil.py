@@ -54,7 +54,7 @@ signal itself is not negligible.
 from __future__ import annotations
 
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -176,6 +176,9 @@ def pil_scenario(design, scenario: Scenario, samples: int | None = None) -> Scen
     """``scenario`` with the length :func:`pil_sequence` runs: ``samples`` samples, or
     its own duration stretched to at least :data:`MIN_SAMPLES` samples.
 
+    The run starts cold (``init``), as the board program does, whatever the scenario's
+    ``start``.
+
     Raises
     ------
     VerificationError
@@ -185,6 +188,8 @@ def pil_scenario(design, scenario: Scenario, samples: int | None = None) -> Scen
     n_req = samples or max(MIN_SAMPLES, check_sample_count(scenario.duration, T,
                                                            "the simulation's duration",
                                                            VerificationError))
+    # the board program starts with init (the step is what is compared): the host run too
+    scenario = replace(scenario, start="cold") if scenario.start != "cold" else scenario
     return with_duration(scenario, n_req * T) if abs(n_req * T - scenario.duration) > T / 2 else scenario
 
 

@@ -142,7 +142,8 @@ class DesignContext:
         self.linear = LinearBatch(self.design, self.sp_plant)
         self.eq37 = eq37_stable(self.design)
         self.map = meas_output_map(self.design)
-        self.build = build_harness(self.design, self.sp_plant, cache_dir=cache_dir) if build else None
+        self.build = (build_harness(self.design, self.sp_plant, cache_dir=cache_dir,
+                                    start=scenario.start) if build else None)
         self._cache_dir = cache_dir
 
     # ----------------------------------------------------------------- inputs

@@ -103,8 +103,10 @@ def _cfun(fname, exprs, groups, outvar, outn, prefix):
     return lines
 
 
-def harness_source(design, sp_plant: SamplePlant, name: str) -> tuple[str, dict]:
-    """C source of the batched harness and its metadata (sizes, time terms)."""
+def harness_source(design, sp_plant: SamplePlant, name: str,
+                   bumpless: bool = False) -> tuple[str, dict]:
+    """C source of the batched harness and its metadata (sizes, time terms);
+    ``bumpless``: every sample starts with ``init_bumpless`` at ``u0`` ([simulation].start)."""
     plant = design.plant
     n, m = plant.n, plant.m
     c = design.controller
@@ -135,6 +137,15 @@ def harness_source(design, sp_plant: SamplePlant, name: str) -> tuple[str, dict]
         off += lam + 1
     src.append(f"static const int ref_off[NU] = {{{', '.join(str(o) for o in offs)}}};")
     src.append("")
+    # the start of every sample: init_bumpless at the operating input u0, or init
+    src += [f"static int ude_start({name}_state *s, const {name}_real *m, const double *u0)", "{"]
+    if bumpless:
+        src += [f"    {name}_real ub[NU];", "    int i;",
+                f"    for (i = 0; i < NU; ++i) ub[i] = ({name}_real)u0[i];",
+                f"    return {name}_init_bumpless(s, m, ub) & ~{NAME}_CLAMPED;"]
+    else:
+        src += ["    (void)u0;", f"    return {name}_init(s, m);"]
+    src += ["}", ""]
     body = _C_BODY.replace("@STATE_TRAJ@", "                for (i = 0; i < NS; ++i) row[3 * NU + i] = "
                            "(double)st[b].x[i];" if ns else "")
     src += body.replace("NAME_", f"{name}_").splitlines()
@@ -267,7 +278,7 @@ int ude_batch(long B, long N, int sub, double T, double blowup, const double *x0
                 if (qs > 0.0) xm[i] = qs * floor(xm[i] / qs + 0.5);
                 mm[i] = (NAME_real)xm[i];
             }
-            if (k == 0 && NAME_init(&st[b], mm) != 0) {
+            if (k == 0 && ude_start(&st[b], mm, u0) != 0) {
                 o[1] = 1.0;
                 o[9] = 1.0;
                 continue;
@@ -355,8 +366,11 @@ def _cache_dir(cache_dir=None) -> Path:
     return guarded_cache_dir(cache_dir)
 
 
-def build_harness(design, sp_plant: SamplePlant, *, cache_dir=None) -> HarnessBuild:
-    """Generate the double library and the harness, compile (cached by content hash).
+def build_harness(design, sp_plant: SamplePlant, *, cache_dir=None,
+                  start: str = "cold") -> HarnessBuild:
+    """Generate the double library and the harness, compile (cached by content hash);
+    ``start``: the scenario's ``[simulation].start`` (a library without a controller
+    state, iol, starts with init either way).
 
     Raises
     ------
@@ -365,7 +379,8 @@ def build_harness(design, sp_plant: SamplePlant, *, cache_dir=None) -> HarnessBu
     """
     name = design.plant.name
     lib = generate_library(design, "double")
-    hsrc, meta = harness_source(design, sp_plant, name)
+    hsrc, meta = harness_source(design, sp_plant, name,
+                                bumpless=start == "bumpless" and bool(lib.manifest["init_bumpless"]))
     cc = _cc()
     key = hashlib.sha256("\0".join([lib.source, lib.header, hsrc, " ".join(CFLAGS), cc]).encode()
                          ).hexdigest()

@@ -304,3 +304,24 @@ def test_start_setting_is_validated(tmp_path):
     assert [c.start for c in cases] == ["cold", "bumpless"]
     with pytest.raises(SimulationError, match="case 'b'.*start must be"):
         cases_from_table({"cases": [{"name": "b", "start": 1}]}, pf.plant)
+
+
+@pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None or shutil.which("arm-none-eabi-nm") is None,
+                    reason="ARM toolchain missing")
+def test_size_of_init_bumpless_apart(tmp_path):
+    """The size report counts init_bumpless apart; its number is the function's symbol
+    size that arm-none-eabi-nm reads from the same object (a second reader)."""
+    import subprocess
+    from pathlib import Path
+    from ude_design.target.cross import size_report
+    lib = Path(__file__).resolve().parents[1] / "generated" / "wing_rock" / "float"
+    r = size_report(lib, "wing_rock", tmp_path)
+    nm = subprocess.run(["arm-none-eabi-nm", "-S", str(tmp_path / "wing_rock.size.o")],
+                        capture_output=True, text=True, check=True).stdout
+    sizes = {f[3]: int(f[1], 16) for f in (ln.split() for ln in nm.splitlines()) if len(f) == 4}
+    assert r.bumpless_text_bytes == sizes["wing_rock_init_bumpless"] > 0
+    assert r.bumpless_stack_bytes is not None
+    # init + step are what they were without it: the size image does not reach it
+    image = subprocess.run(["arm-none-eabi-nm", str(r.image_elf)], capture_output=True,
+                           text=True, check=True).stdout
+    assert "wing_rock_init_bumpless" not in image

@@ -233,6 +233,10 @@ class SizeReport:
         The two images.
     opt : str
         Optimisation flag used.
+    bumpless_text_bytes, bumpless_stack_bytes : int or None
+        ``<name>_init_bumpless`` apart from ``init`` + ``step`` (not in the numbers
+        above): the size of its own ``.text`` section in the library object and its
+        worst-case stack by the rule of ``step``; None when the library has none (``iol``).
     """
 
     text_bytes: int
@@ -246,6 +250,8 @@ class SizeReport:
     image_elf: Path
     stub_elf: Path
     opt: str
+    bumpless_text_bytes: int | None = None
+    bumpless_stack_bytes: int | None = None
 
 
 # --------------------------------------------------------------------------- toolchain
@@ -628,7 +634,8 @@ def size_report(lib_dir: str | Path, name: str, work_dir: str | Path, *, opt: st
     inputs, once with the library and once with ``size_stub.c`` (same
     signatures, no work).  ``text``, ``data`` and ``bss`` are the differences of
     their ``arm-none-eabi-size`` numbers.  Functions of the library that
-    ``init`` and ``step`` do not reach are not counted.
+    ``init`` and ``step`` do not reach are not counted; ``init_bumpless`` is
+    reported apart (its own section's size and stack, ``SizeReport.bumpless_*``).
 
     Stack rule: the frame of ``<name>_step`` from the ``-fstack-usage`` file of
     the library object, plus the largest worst-case stack among the library
@@ -671,8 +678,17 @@ def size_report(lib_dir: str | Path, name: str, work_dir: str | Path, *, opt: st
     frames = _parse_stack_usage(lib_obj.with_suffix(".su").read_text())
     calls = _parse_call_graph(lib_obj.with_suffix(".ci").read_text())
     stack, chain, unresolved = _worst_stack(f"{name}_step", frames, calls)
+    bl_text = bl_stack = None
+    if f"{name}_init_bumpless" in frames:
+        sections = _run_tool([str(tc.size), "-A", str(lib_obj)])
+        for line in sections.splitlines():
+            fields = line.split()
+            if len(fields) >= 2 and fields[0] == f".text.{name}_init_bumpless":
+                bl_text = int(fields[1])
+        bl_stack = _worst_stack(f"{name}_init_bumpless", frames, calls)[0]
     return SizeReport(
         text_bytes=image.text - stub.text, data_bytes=image.data - stub.data,
         bss_bytes=image.bss - stub.bss, stack_bytes=stack, stack_chain=chain,
         unresolved_calls=tuple(sorted(unresolved)), image=image, stub=stub,
-        image_elf=image_elf, stub_elf=stub_elf, opt=opt)
+        image_elf=image_elf, stub_elf=stub_elf, opt=opt, bumpless_text_bytes=bl_text,
+        bumpless_stack_bytes=bl_stack)

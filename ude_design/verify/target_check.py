@@ -79,6 +79,9 @@ class BoardCheck:
                                           if self.float_adequate is False else []),
             "text_bytes": mine.text_bytes, "data_bytes": mine.data_bytes, "bss_bytes": mine.bss_bytes,
             "stack_bytes": mine.stack_bytes,
+            # init_bumpless, apart from init + step (None: the library has none, iol)
+            "init_bumpless_text_bytes": mine.bumpless_text_bytes,
+            "init_bumpless_stack_bytes": mine.bumpless_stack_bytes,
             # the frames of the library's own functions; routines outside it (libm, the
             # soft-float helpers of libgcc) are named here and not counted
             "stack_complete": not mine.unresolved_calls,
@@ -109,7 +112,10 @@ class BoardCheck:
                  f"  size of init + step: .text {mine.text_bytes} B, .data {mine.data_bytes} B, "
                  f".bss {mine.bss_bytes} B, worst-case stack of step {mine.stack_bytes} B"
                  + (f" in the library's own frames, plus what {', '.join(mine.unresolved_calls)} "
-                    "use (outside the library: not counted)" if mine.unresolved_calls else "")]
+                    "use (outside the library: not counted)" if mine.unresolved_calls else ""),
+                 *([f"  init_bumpless apart: .text {mine.bumpless_text_bytes} B, worst-case stack "
+                    f"{mine.bumpless_stack_bytes} B"] if mine.bumpless_text_bytes is not None else
+                   ["  init_bumpless: none (no controller state)"])]
         if base and name == "wing_rock":   # the baseline is a wing-rock controller
             lines.append(f"  hand-written baseline .text {base.text_bytes} B (ratio "
                          f"{mine.text_bytes / base.text_bytes:.3f}, goal <= 1.15)")

@@ -325,3 +325,33 @@ def test_size_of_init_bumpless_apart(tmp_path):
     image = subprocess.run(["arm-none-eabi-nm", str(r.image_elf)], capture_output=True,
                            text=True, check=True).stdout
     assert "wing_rock_init_bumpless" not in image
+
+
+def test_verify_start(tmp_path):
+    """[verify].start: validated, defaulting to [simulation]'s; the closed loop's two
+    runs (the C and the reference controller, each with its own bumpless start) begin
+    at u0 on the boost at its equilibrium, and agree."""
+    from ude_design.errors import VerificationError
+    from ude_design.model.plantfile import load_plant_file
+    from ude_design.codegen.reference import ReferenceController
+    from ude_design.sim.plantsim import PlantModel
+    from ude_design.verify.host import VerifySettings, _closed_loop_runs
+    pf, d = _boost(tmp_path)
+    with pytest.raises(VerificationError, match=r"\[verify\]\.start must be one of bumpless, cold"):
+        VerifySettings.from_table({"start": "hot"}, pf.plant)
+    assert VerifySettings.from_plant_file(pf).start == "bumpless"
+    cold_file = tmp_path / "boost_cold.toml"
+    cold_file.write_text(BOOST.replace('plant = "nominal"', 'plant = "nominal"\nstart = "cold"'))
+    assert VerifySettings.from_plant_file(load_plant_file(str(cold_file))).start == "cold"
+    ctl = _lib(d, tmp_path)
+    x0 = np.array([2.0, 24.0])
+    r = np.array([2.0, 0.0])
+    runs, diverged = _closed_loop_runs(d, ctl, PlantModel(d, "nominal"), ReferenceController(d),
+                                       x0, r, 50, 4, "bumpless")
+    (Uc, Yc, _), (Ur, Yr, _) = runs
+    assert not diverged
+    assert np.max(np.abs(Uc - 0.5)) <= 1e-6 * 0.5 and np.max(np.abs(Ur - 0.5)) <= 1e-6 * 0.5
+    runs, _ = _closed_loop_runs(d, ctl, PlantModel(d, "nominal"), ReferenceController(d),
+                                x0, r, 50, 4, "cold")
+    assert runs[0][0][0, 0] == pytest.approx(-ABAR_BOOST * 2.0 / B0_BOOST, rel=1e-9)
+    assert runs[1][0][0, 0] == pytest.approx(-ABAR_BOOST * 2.0 / B0_BOOST, rel=1e-9)

@@ -355,3 +355,32 @@ def test_verify_start(tmp_path):
                                 x0, r, 50, 4, "cold")
     assert runs[0][0][0, 0] == pytest.approx(-ABAR_BOOST * 2.0 / B0_BOOST, rel=1e-9)
     assert runs[1][0][0, 0] == pytest.approx(-ABAR_BOOST * 2.0 / B0_BOOST, rel=1e-9)
+
+
+@pytest.mark.parametrize("start", ["bumpless", "cold"])
+def test_campaign_follows_the_start(tmp_path, start):
+    """The robustness campaign's batched harness starts as [simulation].start says: at
+    the boost's nominal load its sample is the one-sample simulation of the same start
+    (peak |u|, rms error), and the bumpless one holds u at 0.5."""
+    from ude_design.sim.robustness.campaign import prepare_campaign
+    from ude_design.sim.robustness.context import sim_outcomes
+    text = BOOST.replace('plant = "nominal"', f'plant = "true"\nstart = "{start}"')
+    text += '\n[robustness]\nsamples = 2\n[robustness.parameters]\nR = { min = 20.0, max = 28.0 }\n'
+    p = tmp_path / "boost_campaign.toml"
+    p.write_text(text)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        camp = prepare_campaign(str(p))
+    ctx = camp.base
+    out = sim_outcomes(ctx.simulate(np.array([0]), {"R": np.array([24.0])}), ctx.sa, 1)
+    from ude_design.sim.scenario import scenario_from_table
+    from ude_design.sim.simulate import simulate
+    res = simulate(ctx.design, scenario_from_table(camp.pf.simulation, camp.pf.plant))
+    assert out["peak_u"][0] == pytest.approx(float(np.max(np.abs(res.u))), rel=1e-9)
+    err = res.ref[:, 0] - res.y[:, 0]
+    assert out["rms"][0] == pytest.approx(float(np.sqrt(np.mean(err ** 2))), rel=1e-9, abs=1e-12)
+    if start == "bumpless":
+        assert out["peak_u"][0] == pytest.approx(0.5, rel=1e-6)
+        assert out["rms"][0] <= 1e-6
+    else:
+        assert out["rms"][0] > 0.1

@@ -40,8 +40,10 @@ def run(capsys, *argv):
 
 def run_json(capsys, *argv):
     code, out, err = run(capsys, "design", *argv, "--json")
-    assert code == 0, err
-    return json.loads(out)
+    body = json.loads(out)
+    # design judges: exit 1 on a FAIL linear verdict (docs/errors.md, "Exit codes")
+    assert code == (1 if body["linear_verdict"]["verdict"] == "FAIL" else 0), err
+    return body
 
 
 def assert_spectrum(pairs, coeffs, tol=1e-7):

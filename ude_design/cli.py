@@ -104,6 +104,33 @@ def _clock(args) -> _Clock:
     return clock
 
 
+def _exit_code(level: str, args) -> int:
+    """The exit code of a verb that judges (docs/errors.md, "Exit codes"): 1 on FAIL, 1 on
+    WARN with ``--strict``, else 0."""
+    if level == "FAIL" or (level == "WARN" and getattr(args, "strict", False)):
+        return 1
+    return 0
+
+
+def _written_code(levels, args, what: str) -> int:
+    """The exit code of a verb that writes what was asked (generate, report, compare,
+    robustness): 0, with one stderr line naming the FAIL designs among ``levels`` (a
+    mapping of design name to verdict); 1 with ``--strict`` on a WARN or a FAIL."""
+    failed = [name for name, level in levels.items() if level == "FAIL"]
+    if failed:
+        print(f"warning: {what} holds a design whose verdict is FAIL ({', '.join(failed)}); "
+              "written as asked", file=sys.stderr)
+    worst = "FAIL" if failed else "WARN" if "WARN" in levels.values() else "PASS"
+    return 1 if getattr(args, "strict", False) and worst != "PASS" else 0
+
+
+def _fail_warning(d, failing: str) -> None:
+    """The stderr line of ``generate`` and ``target`` on a design whose linear verdict is FAIL."""
+    if failing:
+        print(f"warning: the design's linear verdict is FAIL ({failing}); the library is written "
+              "as asked (ude-design design shows the eigenvalues)", file=sys.stderr)
+
+
 class _Steps:
     """The ``progress`` callable of a verb that reports its steps (``report``, ``compare``):
     prints each line unless ``-q``; with ``-v`` each line starts a stage that the next ends."""
@@ -239,19 +266,19 @@ def _cmd_design(args) -> int:
     figures = _design_plots(d, st, args)
     if figures is not None:
         _clock(args).lap("figures")
+    level, reasons = st.verdict()
     if args.json:
         body = design_dict(d, st)
         if figures is not None:
             body["figures"] = [str(f) for f in figures]
         _print_json(body)
     elif _quiet(args):
-        level, reasons = st.verdict()
         print("\n".join([f"linear verdict: {level}", *(f"  - {r}" for r in reasons)]))
     else:
         print(design_text(d, st))
         if figures is not None:
             print(f"figures in {args.plot}/: " + ", ".join(f.name for f in figures))
-    return 0
+    return _exit_code(level, args)
 
 
 def _design_plots(d, st, args):
@@ -288,7 +315,7 @@ def _cmd_generate(args) -> int:
     if args.precision == "float":
         _refuse_inadequate_float(d, pf, quiet=_quiet(args))
         _clock(args).lap("float adequacy (host replay)")
-    failing = _linear_fail(d)
+    level, failing = _linear_verdict(d)
     _clock(args).lap("linear verdict")
     with output_folder(out, verb="generate", name=lib.name, force=args.force) as tmp:
         written = write_library(lib, tmp)
@@ -298,24 +325,26 @@ def _cmd_generate(args) -> int:
         _print_json(library_summary(lib, out, [p.name for p in written]))
     elif not _quiet(args):
         print(f"wrote {len(written)} files to {out}/: " + ", ".join(p.name for p in written))
-    if failing:
-        print(f"warning: the design's linear verdict is FAIL ({failing}); the library is written "
-              "as asked (ude-design design shows the eigenvalues)", file=sys.stderr)
+    _fail_warning(d, failing)
     for text in d.analysis.warnings:        # the likely wrong output (docs/design.md, Warnings)
         if " only integrates the output " in text:
             print(f"warning: {text}", file=sys.stderr)
-    return 0
+    return 1 if getattr(args, "strict", False) and level != "PASS" else 0
 
 
-def _linear_fail(d) -> str:
-    """The reasons of a FAIL linear verdict of ``d`` (docs/design.md), else empty: a
-    library is written for an unstable loop only with a warning."""
+def _linear_verdict(d, st=None) -> tuple:
+    """``(level, text)``: the linear verdict of ``d`` (docs/design.md) and, when it is FAIL,
+    its first reasons (a library is written for an unstable loop only with a warning)."""
     from .design.stability import analyze_stability
 
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        verdict, reasons = analyze_stability(d).verdict()
-    return "; ".join(reasons[:3]) + ("; ..." if len(reasons) > 3 else "") if verdict == "FAIL" else ""
+    if st is None:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            st = analyze_stability(d)
+    verdict, reasons = st.verdict()
+    text = "; ".join(reasons[:3]) + ("; ..." if len(reasons) > 3 else "") if verdict == "FAIL" else ""
+    return verdict, text
+
 
 
 def _refuse_inadequate_float(d, pf, quiet: bool = False) -> None:
@@ -434,8 +463,6 @@ def _cmd_verify(args) -> int:
     return 0 if passed else 1
 
 
-
-
 def _cmd_run(args) -> int:
     from .run import run_main
 
@@ -447,14 +474,27 @@ def _cmd_run(args) -> int:
     overrides = _design_overrides(args)
     if duration is not None:
         _check_duration(args.plant, duration, overrides)
+    clock = _clock_hz(args.clock_hz)
     summary = run_main(args.plant, args.output, duration=duration, target=not args.no_target,
                        precision=args.precision, progress=_run_progress(args), force=args.force,
-                       **overrides)
+                       clock_hz=clock, **overrides)
     if _clock(args).verbose:
         print("timings: " + ", ".join(f"{k.replace('_', ' ')} {v:.2f} s"
                                       for k, v in summary.get("timings", {}).items())
               + f"; total {summary.get('seconds', 0.0):.2f} s", file=sys.stderr)
-    return 1 if summary["verdict"] == "FAIL" else 0
+    return _exit_code(summary["verdict"], args)
+
+
+def _clock_hz(text):
+    """``--clock-hz``: None, or a CPU clock within MIN_CLOCK_HZ..MAX_CLOCK_HZ."""
+    from .errors import BuildError
+    if text is None:
+        return None
+    clock = _positive_float(text, "--clock-hz", BuildError)
+    if not MIN_CLOCK_HZ <= clock <= MAX_CLOCK_HZ:
+        raise BuildError(f"--clock-hz must be a CPU clock from {MIN_CLOCK_HZ:g} to "
+                         f"{MAX_CLOCK_HZ:g} Hz, got {text}")
+    return clock
 
 
 def _run_progress(args):
@@ -502,11 +542,15 @@ def _cmd_report(args) -> int:
             outcomes = paper_report(tmp, duration=duration, progress=steps, fmt=args.figure_format)
         steps.end()
     _clock(args).lap("write the report")
+    from .verdict import run_verdict
+    code = _written_code({f"{o.plant}/{o.scenario.name}": run_verdict(
+        o.design, o.stability, cases=[(o.scenario, o.metrics, o.result)]).verdict
+        for o in outcomes}, args, "the report")
     if _quiet(args):            # each case's verdict
         for o in outcomes:
             m = o.metrics
             print(f"{m['plant']}/{m['case']} ({m['structure']}): {m['verdict']}")
-        return 0
+        return code
     print(f"{'case':<32} {'structure':<18} {'max|e| after transient':>24} {'peak|u|':>10} verdict")
     for o in outcomes:
         m = o.metrics
@@ -519,7 +563,7 @@ def _cmd_report(args) -> int:
                if f.endswith(f".{args.figure_format}")]
     print(f"wrote {out}/report.md, metrics.json and {len(figures)} figures ({len(outcomes)} cases) in "
           f"{time.perf_counter() - t0:.1f} s")
-    return 0
+    return code
 
 
 def _cmd_compare(args) -> int:
@@ -533,6 +577,9 @@ def _cmd_compare(args) -> int:
                                   force=args.force)
     steps.end()
     _clock(args).lap("write the comparison")
+    from .compare import row_verdict
+    code = _written_code({f"{r.structure}:{r.tuning}": row_verdict(r, res.scenarios)
+                          for r in res.rows if r.error is None}, args, "the comparison")
     if args.json:
         _print_json(body)
     elif _quiet(args):          # each row's verdict
@@ -543,7 +590,7 @@ def _cmd_compare(args) -> int:
     else:
         print(result_text(res))
         print(f"wrote {out}/compare.md, compare.json and {len(res.scenarios)} figures")
-    return 0
+    return code
 
 
 def _cmd_target(args) -> int:
@@ -558,10 +605,7 @@ def _cmd_target(args) -> int:
     from .verify.target_check import boards_table, check_board, check_boards, resolve_boards
 
     boards = resolve_boards(args.board)
-    clock = _positive_float(args.clock_hz, "--clock-hz", BuildError) if args.clock_hz else None
-    if clock is not None and not MIN_CLOCK_HZ <= clock <= MAX_CLOCK_HZ:
-        raise BuildError(f"--clock-hz must be a CPU clock from {MIN_CLOCK_HZ:g} to "
-                         f"{MAX_CLOCK_HZ:g} Hz, got {args.clock_hz}")
+    clock = _clock_hz(args.clock_hz)
     if find_toolchain() is None:
         raise BuildError(install_hint())
     from contextlib import ExitStack
@@ -600,13 +644,19 @@ def _cmd_target(args) -> int:
         if args.output:
             print(f"  files in {out}/")
     from .target.timing import percent
+    level = "PASS" if passed else "FAIL"
     for c in checks:
         tm = c.pil.timing
         if tm is not None and tm.cpu_load_percent > 100.0:
+            level = "WARN" if level == "PASS" else level
             print(f"warning: {c.board}: CPU load {percent(tm.cpu_load_percent)} % at "
                   f"{tm.clock_hz / 1e6:g} MHz: the dearest step (fault path included, high cycle "
                   f"estimate) may not finish within T = {tm.sample_time:g} s", file=sys.stderr)
-    return 0 if passed else 1
+    linear, failing = _linear_verdict(d)
+    _fail_warning(d, failing)       # as generate: the board checks judge the library
+    if level == "PASS" and linear != "PASS":
+        level = "WARN"
+    return _exit_code(level, args)
 
 
 def _default_workers() -> int:
@@ -645,14 +695,16 @@ def _cmd_robustness(args) -> int:
     _clock(args).lap("campaign, report and figures")
     files = res.report_files
     sm = res.summary
+    d = res.prepared.base.design
+    code = _written_code({d.name: _linear_verdict(d)[0]}, args, "the campaign")
     if args.json:
         _print_json(sm)
-        return 0
+        return code
     ci = sm["stable_ci95"]
     if _quiet(args):        # a campaign's verdict: P(stable) in simulation
         print(f"stable in simulation: {sm['stable']} ({sm['stable_fraction']:.4g}"
               + (f", 95 % CI [{ci[0]:.4g}, {ci[1]:.4g}] Wilson" if ci else "") + ")")
-        return 0
+        return code
     print(f"{sm['plant']} robustness ({sm['kind'].replace('_', ' ')}, {sm['samples']} samples, "
           f"case {sm['case']}, {sm['structure']}):")
     print(f"  stable in simulation: {sm['stable']} ({sm['stable_fraction']:.4g}"
@@ -673,7 +725,7 @@ def _cmd_robustness(args) -> int:
           + (f" at {rate:.1f}/s" if rate else ""))
     print(f"  files: {res.out_dir}/ (" + ", ".join(p.name for p in [res.out_dir / 'robustness.json',
                                                                      *files]) + ")")
-    return 0
+    return code
 
 
 # ---------------------------------------------------------------------- main
@@ -730,6 +782,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--precision", choices=("both", "double", "float"), default="both",
                    help="the C libraries generated, verified and judged (default both: the "
                         "verdict also says whether float is enough)")
+    p.add_argument("--clock-hz", metavar="HZ",
+                   help="CPU clock the CPU load is judged at (default: the board's, 168e6)")
     p.add_argument("--force", action="store_true",
                    help="write into a folder holding other files (they stay; none is replaced)")
     _add_design_options(p)
@@ -798,6 +852,8 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _add_verbosity(p) -> None:
+    p.add_argument("--strict", action="store_true",
+                   help="exit 1 on a WARN verdict too (docs/errors.md, \"Exit codes\")")
     g = p.add_mutually_exclusive_group()
     g.add_argument("-q", "--quiet", action="store_true",
                    help="print only the verdict (errors and warnings still go to stderr)")

@@ -60,7 +60,7 @@ from .sim.metrics import case_metrics
 from .sim.scenario import cases_from_table, scenario_from_table, with_duration
 from .sim.simulate import Simulator
 
-__all__ = ["DEFAULT_ROWS", "SKIP_KEYS", "CompareRow", "CompareResult", "parse_rows",
+__all__ = ["DEFAULT_ROWS", "SKIP_KEYS", "CompareRow", "CompareResult", "parse_rows", "row_verdict",
            "nominal_bandwidth", "row_design", "compare", "compare_main", "result_dict",
            "result_text"]
 
@@ -317,6 +317,16 @@ def _same_loops(rows) -> list:
 
 def _fin(v):
     return None if v is None or not np.isfinite(v) else float(v)
+
+
+def row_verdict(row: CompareRow, scenarios) -> str:
+    """The run verdict (:func:`ude_design.verdict.run_verdict`) of one row: its linear
+    verdict and its simulated cases; ``"FAIL"`` for a refused row."""
+    from .verdict import run_verdict
+    if row.error is not None or row.design is None or row.stability is None:
+        return "FAIL"
+    return run_verdict(row.design, row.stability,
+                       cases=list(zip(scenarios, row.cases, row.results))).verdict
 
 
 def row_dict(row: CompareRow) -> dict:

@@ -61,12 +61,13 @@ PRECISIONS = {"both": ("double", "float"), "double": ("double",), "float": ("flo
 
 def run_main(plant: str, out_dir=None, *, progress=print, duration: float | None = None,
              verify_samples: int | None = None, target: bool = True, precision: str = "both",
-             force: bool = False, **overrides) -> dict:
+             force: bool = False, clock_hz: float | None = None, **overrides) -> dict:
     """Run the whole pipeline; returns the summary dict (also written as files).
 
     ``precision``: ``"both"`` (default), ``"double"`` or ``"float"``, the C libraries
     generated, verified and judged (module docstring). ``force``: write into a folder
-    holding other files (they stay, none is replaced: :mod:`ude_design.outdir`)."""
+    holding other files (they stay, none is replaced: :mod:`ude_design.outdir`).
+    ``clock_hz``: the board's CPU clock the CPU load is judged at (default: the board's)."""
     from .errors import VerificationError
     if precision not in PRECISIONS:
         raise VerificationError(f"--precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
@@ -97,12 +98,12 @@ def run_main(plant: str, out_dir=None, *, progress=print, duration: float | None
     timings["analyse_design_stability"] = time.perf_counter() - t0
     with output_folder(final, verb="run", name=name, force=force) as out:
         summary = _run_stages(pf, d, st, scenario, settings, out, final, target, progress, stage,
-                              timings, t_start, PRECISIONS[precision])
+                              timings, t_start, PRECISIONS[precision], clock_hz)
     return summary
 
 
 def _run_stages(pf, d, st, scenario, settings, out, final, target, progress, stage, timings,
-                t_start, precisions=("double", "float")) -> dict:
+                t_start, precisions=("double", "float"), clock_hz=None) -> dict:
     name = pf.plant.name
     an = d.analysis
     (out / "design.json").write_text(json.dumps(design_dict(d, st), indent=2, allow_nan=False) + "\n")
@@ -131,7 +132,8 @@ def _run_stages(pf, d, st, scenario, settings, out, final, target, progress, sta
         t0 = time.perf_counter()
         from .verify.pil import pil_verify, timing_figures
         pil_prec = "float" if "float" in libs else "double"
-        target_result = pil_verify(d, scenario, precision=pil_prec, lib_dir=libs[pil_prec])
+        target_result = pil_verify(d, scenario, precision=pil_prec, lib_dir=libs[pil_prec],
+                                   clock_hz=clock_hz)
         timings["verify_target"] = time.perf_counter() - t0
         target_note = (f"PIL on mps2-an386: {target_result.summary()}"
                        f"; {timing_figures(target_result)[1]}")
@@ -165,7 +167,12 @@ def _run_stages(pf, d, st, scenario, settings, out, final, target, progress, sta
     verdict = run_verdict(d, st, host=host, target=target_result,
                           target_diverged=bool(target_result is not None
                                                and target_result.trajectory_diverged),
-                          cases=[(scenario, met, res)], float_ok=float_ok, float_reason=float_reason)
+                          cases=[(scenario, met, res)], float_ok=float_ok, float_reason=float_reason,
+                          timing=None if target_result is None else target_result.timing,
+                          timing_board=None if target_result is None else target_result.board,
+                          notes=() if target_result is not None and target_result.timing is not None
+                          else ["CPU load not judged: " + (target_note if target_result is None
+                                                            else "the target run gave no timing")])
 
     stage("write the report")
     o = CaseOutcome(name, scenario, "{}", met, fig.name)
@@ -176,12 +183,13 @@ def _run_stages(pf, d, st, scenario, settings, out, final, target, progress, sta
 
     total = time.perf_counter() - t_start
     summary = {
-        "verdict": verdict.verdict, "reasons": list(verdict.reasons),
+        "verdict": verdict.verdict, "reasons": list(verdict.reasons), "notes": list(verdict.notes),
         "name": name, "structure": d.structure, "relative_degree": list(an.relative_degree),
         "gains": g,
         "eigenvalues": {k: fmt_eigs(v) for k, v in st.eigenvalue_sets().items()},
         "stable": st.stable, "verdict_sets": list(st.verdict_sets),
         "margins": st.margins, "checks": [dict(c) for c in st.checks],
+        "simulation_checks": [c.to_dict() for c in verdict.simulation_checks],
         "verification_passed": passed, "target": target_note, "precisions": list(precisions),
         "metrics": {k: met[k] for k in ("max_abs_error_after_transient", "rms_error", "peak_abs_u",
                                         "rms_d_error", "verdict")},
@@ -220,6 +228,8 @@ def _run_stages(pf, d, st, scenario, settings, out, final, target, progress, sta
     progress(f"verdict: {verdict.verdict}")
     for r in verdict.reasons:
         progress(f"  - {r}")
+    for r in verdict.notes:
+        progress(f"  note: {r}")
     return summary
 
 
@@ -231,6 +241,7 @@ def _report_md(pf, d, st, o, host, target_result, target_note, scenario, verdict
     lines = [f"# {name}: {d.structure}", "", pf.description, "",
              f"**Verdict: {verdict.verdict}**", ""]
     lines += [f"- {r}" for r in verdict.reasons]
+    lines += [f"- note: {r}" for r in verdict.notes]
     lines += ["",
               f"- relative degree {list(an.relative_degree)}; a_bar = {g['a_bar']}, b0 = {g['b0']}",
               f"- outer gains m = {g['m']}; "

@@ -10,18 +10,21 @@ FAIL when
     trajectory;
   * float is not enough for the design (when the caller says so);
   * a simulation case diverges or is judged ``unstable``, unless the case says
-    ``expect = "unstable"`` (then FAIL when it is not).
+    ``expect = "unstable"`` (then FAIL when it is not);
+  * ``step`` does not finish within the sample time even by the target's low cycle
+    estimate (the CPU load at the board's clock, when the target ran).
 
 WARN for the fragility checks of ``[design.checks]`` (gain margin in either
 direction, phase margin, delay margin, damping; on the continuous loop and, where
 they fail only there, on the sampled loop), for non-minimum-phase zero
 dynamics under a structure that inverts the plant (all four structures do), for
-true-plant sets that can only warn, and for a case whose output does not follow
-its reference: the error after the transient above 10 % of the case's error scale
-(``metrics.error_scale``), or not converging while the control sits on a
-saturation limit for at least half of the run's last quarter. Its reason names
-what can be seen: the saturation (:func:`saturated_tail`: the reference is out of
-the actuator's reach), or an input gain ``b(x)`` of the real plant that fell near
+true-plant sets that can only warn, for a CPU load above 100 % by the high cycle
+estimate alone, and for every failed transient check of a simulated case
+(``[simulation.checks]``, :mod:`ude_design.sim.checks`: overshoot, undershoot and
+settling per output against the output's own scale, an input on a saturation limit
+for ``saturated_percent`` of the last quarter). Each reason carries the numbers; a
+settling failure also names what can be seen: the saturation (the reference is out
+of the actuator's reach), or an input gain ``b(x)`` of the real plant that fell near
 zero along the run (:func:`input_gain_dip`). When the linear sets say stable and the
 simulation does not, the reasons say so, with how far the states went from the
 operating point and, when it can be seen, the likely cause: a linear part
@@ -38,9 +41,10 @@ import sympy as sp
 
 from .model.plant import TIME
 from .design.stability import SET_LABELS, VERDICT_SETS
+from .sim.checks import Checks, case_checks
 
-__all__ = ["RunVerdict", "run_verdict", "saturating_slopes", "excursion_text", "saturated_tail",
-           "input_gain_dip"]
+__all__ = ["RunVerdict", "run_verdict", "saturating_slopes", "excursion_text", "input_gain_dip",
+           "check_reasons"]
 
 _SATURATING = (sp.tanh, sp.atan, sp.sign, sp.Abs, sp.atan2)
 
@@ -53,9 +57,12 @@ class RunVerdict:
     reasons: tuple = ()
     fail: tuple = field(default=(), repr=False)
     warn: tuple = field(default=(), repr=False)
+    simulation_checks: tuple = field(default=(), repr=False)   # CheckResult, every case
+    notes: tuple = ()
 
     def to_dict(self) -> dict:
-        return {"verdict": self.verdict, "reasons": list(self.reasons)}
+        return {"verdict": self.verdict, "reasons": list(self.reasons), "notes": list(self.notes),
+                "simulation_checks": [c.to_dict() for c in self.simulation_checks]}
 
 
 def saturating_slopes(design) -> list[str]:
@@ -99,29 +106,6 @@ def excursion_text(design, res) -> str:
             f"{x0[i]:.4g}| = {dev[i]:.3g}{(' ' + unit) if unit else ''}")
 
 
-def saturated_tail(design, res) -> str:
-    """``""``, or which inputs sit on a saturation limit for at least half of the last
-    quarter of the simulated run ``res`` (``"u = 3 N m (the upper limit) for 100 % of
-    t >= 3 s"``)."""
-    sat = design.saturation
-    n = res.completed
-    if not sat or n < 4:
-        return ""
-    q = n // 4
-    u = np.asarray(res.u[n - q:n], float)
-    parts = []
-    for i, (lo, hi) in enumerate(sat):
-        for value, word in ((hi, "upper"), (lo, "lower")):
-            tol = 1e-9 * max(1.0, abs(float(value)))
-            share = float(np.mean(np.abs(u[:, i] - float(value)) <= tol))
-            if share >= 0.5:
-                name = design.plant.inputs[i].name
-                unit = design.plant.unit(name)
-                parts.append(f"{name} = {float(value):g}{(' ' + unit) if unit else ''} (the {word} "
-                             f"limit) for {100 * share:.0f} % of t >= {float(res.t[n - q]):.3g} s")
-    return "; ".join(parts)
-
-
 def input_gain_dip(design, res, threshold: float = 0.05) -> str:
     """``""``, or how far the real plant's input gain fell along the run ``res``: ``|b(x)|``
     (``|det B(x)|`` for MIMO) below ``threshold`` times its value at the operating point,
@@ -161,7 +145,8 @@ def _failed_host_checks(r) -> str:
 
 
 def run_verdict(design, stability, *, host=None, target=None, target_diverged: bool = False,
-                cases=(), float_ok=None, float_reason: str = "") -> RunVerdict:
+                cases=(), float_ok=None, float_reason: str = "", timing=None,
+                timing_board: str = "", notes=()) -> RunVerdict:
     """The verdict of one run (module docstring).
 
     Parameters
@@ -178,12 +163,19 @@ def run_verdict(design, stability, *, host=None, target=None, target_diverged: b
     float_ok : bool, optional
         Whether float is enough for the design (None: not judged).
     float_reason : str
+    timing : StepTiming, optional
+        The target's cycle estimates of ``step`` (the CPU load is judged when given).
+    timing_board : str
+    notes : sequence of str
+        Said beside the verdict, judging nothing (a target that could not run).
 
     Returns
     -------
     RunVerdict
     """
     level, lin_reasons = stability.verdict()
+    notes = list(notes)
+    checks_out = []
     fail = list(lin_reasons) if level == "FAIL" else []
     warn = list(lin_reasons) if level == "WARN" else []
     zd = design.analysis.zero_dynamics
@@ -206,6 +198,10 @@ def run_verdict(design, stability, *, host=None, target=None, target_diverged: b
         expect = getattr(sc, "expect", None)
         unstable = met["verdict"] == "unstable"
         name = met["case"]
+        results = [] if res is None else case_checks(
+            res, design, name, getattr(sc, "checks", None) or Checks(),
+            floors=getattr(sc, "scale_floors", ()))
+        checks_out.extend(results)
         if expect == "unstable":
             if not unstable:
                 fail.append(f"case {name}: expected unstable, simulated {met['verdict']}")
@@ -228,21 +224,53 @@ def run_verdict(design, stability, *, host=None, target=None, target_diverged: b
                              "operating point, which holds only while its argument is small "
                              "(try known_linear = \"none\")")
             fail.append(text)
-        elif met["verdict"] != "converged":
-            held = saturated_tail(design, res)
-            e = met.get("max_abs_error_after_transient")
-            scale = met.get("error_scale") or 0.0
-            far = e is not None and scale > 0 and e > 0.1 * scale
-            if held or far:
-                err = f" (max|e| {e:.3g} after the transient" if e is not None else " ("
-                err += f", {100 * e / scale:.0f} % of the reference's scale {scale:.3g})" if far else ")"
-                text = f"case {name}: the output does not follow the reference{err}"
-                if held:
-                    text += f"; {held}: the reference may be out of the actuator's reach"
-                dip = input_gain_dip(design, res)
-                if dip:
-                    text += f"; {dip}"
-                warn.append(text)
+        else:
+            warn.extend(check_reasons(design, res, results))
+    if timing is not None:
+        budget = timing.clock_hz * timing.sample_time
+        low, high = 100 * timing.cycles_low / budget, 100 * timing.cycles_high / budget
+        where = (f"at {timing.clock_hz / 1e6:g} MHz and T = {timing.sample_time:g} s "
+                 f"({timing_board or 'the board'})")
+        if low > 100:
+            fail.append(f"CPU load {low:.4g} % {where} with the low cycle estimate "
+                        f"({timing.cycles_low:.0f} cycles per step): the step does not finish "
+                        "within the sample time")
+        elif high > 100:
+            warn.append(f"CPU load {low:.4g}-{high:.4g} % {where}: the high cycle estimate "
+                        f"({timing.cycles_high:.0f} cycles, the dearest step) does not finish "
+                        "within the sample time")
+    notes = tuple(notes)
+    checks_out = tuple(checks_out)
     if fail:
-        return RunVerdict("FAIL", tuple(fail + warn), tuple(fail), tuple(warn))
-    return RunVerdict("WARN" if warn else "PASS", tuple(warn), (), tuple(warn))
+        return RunVerdict("FAIL", tuple(fail + warn), tuple(fail), tuple(warn), checks_out, notes)
+    return RunVerdict("WARN" if warn else "PASS", tuple(warn), (), tuple(warn), checks_out, notes)
+
+
+def check_reasons(design, res, results) -> list:
+    """The reasons of the failed transient checks of one case (:mod:`ude_design.sim.checks`):
+    one per failed output check; a failed saturation check joins the first failed
+    settling reason (with "the reference may be out of the actuator's reach"), or stands
+    alone; a settling failure also names a dip of the real plant's input gain."""
+    failed = [c for c in results if not c.passed]
+    if not failed:
+        return []
+    sat = [c.reason for c in failed if c.check == "saturated"]
+    out = []
+    joined = False
+    for c in failed:
+        if c.check == "saturated":
+            continue
+        text = c.reason
+        if c.check == "settling":
+            if sat and not joined:
+                text += f"; {'; '.join(sat)}: the reference may be out of the actuator's reach"
+                joined = True
+            dip = input_gain_dip(design, res)
+            if dip:
+                text += f"; {dip}"
+        out.append(text)
+    if sat and not joined:
+        case = failed[0].case
+        thr = next(c.threshold for c in failed if c.check == "saturated")
+        out.append(f"case {case}: {'; '.join(sat)} (saturated_percent = {thr:g})")
+    return out

@@ -35,6 +35,7 @@ derivatives, while it sees the observer's.
 
 from __future__ import annotations
 
+import math
 import warnings
 from typing import TYPE_CHECKING
 from dataclasses import dataclass, field
@@ -203,9 +204,20 @@ def _worst_text(key: str, vals) -> str:
     if not vals:
         return "-"
     if key.startswith("discrete"):
-        return f"|z| = {max(abs(z) for z in vals):.4g}"
+        return f"|z| = {_near(max(abs(z) for z in vals), 1.0)}"
     z = max(vals, key=lambda v: v.real)
     return f"Re = {z.real:.4g} at {z.real:.4g}{z.imag:+.4g}j"
+
+
+def _near(value: float, limit: float, sig: int = 3) -> str:
+    """``value`` with ``sig`` significant digits of its distance from ``limit``, at least
+    ``sig + 1`` in all (``|z| = 1.000286``, not ``1``: the digits that say why)."""
+    gap = abs(value - limit)
+    if not (math.isfinite(value) and gap > 0):
+        return f"{value:.{sig + 1}g}"
+    lead = math.floor(math.log10(abs(value))) if value else 0
+    digits = max(sig + 1, lead - math.floor(math.log10(gap)) + sig)
+    return f"{value:.{min(digits, 17)}g}"
 
 
 def _sorted(vals) -> tuple:

@@ -59,6 +59,8 @@ class CaseOutcome:
     figure: str
     result: object = field(repr=False, default=None)
     units: tuple = ()        # of the outputs: errors are shown in degrees too when all are rad
+    design: object = field(repr=False, default=None)      # the case's Design and Stability
+    stability: object = field(repr=False, default=None)
 
 
 @dataclass(frozen=True)
@@ -148,14 +150,15 @@ def run_cases(pf, cases, out_dir: Path, *, designs: dict | None = None, progress
             designs[key] = (d, analyze_stability(d))
     for sc in cases:
         key = _key(sc.overrides)
-        d, _ = designs[key]
+        d, st = designs[key]
         if progress:
             progress(f"  simulating {pf.plant.name}/{sc.name} ({d.structure}, {sc.duration:g} s)")
         res = simulate(d, sc, precision=precision)
         met = case_metrics(res, sc.name, pf.plant.name, output_units=_output_units(pf.plant))
         fig = Path(out_dir) / f"{pf.plant.name}_{sc.name}.{fmt}"
         case_figure(d, res, fig, f"{pf.plant.name}: {sc.title}")
-        out.append(CaseOutcome(pf.plant.name, sc, key, met, fig.name, res, output_units(d.plant)))
+        out.append(CaseOutcome(pf.plant.name, sc, key, met, fig.name, res, output_units(d.plant),
+                               d, st))
     return out, designs
 
 

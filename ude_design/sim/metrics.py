@@ -10,11 +10,12 @@
   window of ``max_abs_error_after_transient`` without the reference steps; None for a
   structure without an estimator, ``iol``, or an empty window);
 * ``verdict``:
-  ``unstable`` when the run blew up (non-finite, or a state beyond 1e6) or the
-  error envelope of the last quarter exceeds twice that of the third quarter
-  and 10 % of the scale; ``converged`` when the last quarter's ``max |e|`` is at
-  most 2 % of the scale; ``bounded`` otherwise. The scale (``error_scale``) is
-  ``max(max |r|, |y(0) - r(0)|, 1e-6)``.
+  ``unstable`` when the run blew up (non-finite, or a state beyond 1e6) or, for
+  some output, the error envelope of the last quarter exceeds twice that of the
+  third quarter and 10 % of the output's scale; ``converged`` when every output's
+  last-quarter ``max |e|`` is within ``settling_percent`` (``[simulation.checks]``,
+  default 5 %) of its scale; ``bounded`` otherwise. Each output has its own scale
+  (``output_scales``: ``max(travel, |y(0) - r(0)|, floor)``, :mod:`ude_design.sim.checks`).
 
 All values are in the plant's own units.
 """
@@ -24,6 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..design import structures
+from .checks import Checks, output_scales, reference_columns
 
 __all__ = ["case_metrics"]
 
@@ -34,27 +36,25 @@ def case_metrics(res, case_name: str, plant_name: str, *, output_units=None) -> 
     n = res.completed
     t = res.t[:n]
     m = res.y.shape[1]
-    offs = []
-    off = 0
-    for lam in res.lams:
-        offs.append(off)
-        off += lam + 1
-    r = np.column_stack([res.ref[:n, o] for o in offs]) if n else np.zeros((0, m))
+    r = reference_columns(res)
     y = res.y[:n]
     e = r - y
     sc = res.scenario
     jumps = bool(n > 1 and np.any(_jumps(r)))
     after = _after_transient(t, r, sc.transient)
-    scale = max(float(np.max(np.abs(r))) if r.size else 0.0,
-                float(np.max(np.abs(e[0]))) if n else 0.0, 1e-6)
+    scales = output_scales(r, y, getattr(sc, "scale_floors", ()))
+    band = getattr(sc, "checks", Checks()).settling_percent / 100
     diverged = res.diverged or not np.all(np.isfinite(y))
     q = max(1, n // 4)
     ea = np.where(after[:, None], np.abs(e), 0.0) if n else np.abs(e)
-    last = float(np.max(ea[-q:])) if n else np.inf
-    third = float(np.max(ea[-2 * q:-q])) if n >= 2 * q else last
-    if diverged or (last > 2 * third and last > 0.1 * scale):
+    last = np.max(ea[-q:], axis=0) if n else np.full(m, np.inf)
+    third = np.max(ea[-2 * q:-q], axis=0) if n >= 2 * q else last
+    with np.errstate(invalid="ignore"):
+        growing = bool(np.any((last > 2 * third) & (last > 0.1 * scales)))
+        settled = bool(np.all(last <= band * scales))
+    if diverged or growing:
         verdict = "unstable"
-    elif last <= 0.02 * scale:
+    elif settled:
         verdict = "converged"
     else:
         verdict = "bounded"
@@ -71,7 +71,7 @@ def case_metrics(res, case_name: str, plant_name: str, *, output_units=None) -> 
         "plant": plant_name,
         "structure": res.structure,
         "max_abs_error_after_transient": fin(np.max(np.abs(e[after]))) if np.any(after) else None,
-        "error_scale": scale,
+        "output_scales": [float(v) for v in scales],
         "transient_window_s": [sc.transient, sc.duration],
         "window": (f"t >= {sc.transient:g} s after the start and after each reference step"
                    if jumps else f"t >= {sc.transient:g} s"),

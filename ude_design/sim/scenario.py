@@ -20,6 +20,12 @@
     seed = 1
     expect = "unstable"             # optional: the case is meant to diverge (run FAILs if not)
 
+    [simulation.checks]             # the transient checks of the verdict (sim/checks.py), in %
+    overshoot_percent = 25          # beyond the final value, of the output's scale
+    undershoot_percent = 25         # against the direction the output must go
+    settling_percent = 5            # max |e| after the transient
+    saturated_percent = 50          # an input on a limit, share of the last quarter
+
     [[simulation.cases]]            # named cases for `ude-design report`
     name = "fig3_uncertain"
     title = "stabilisation under eq. 55 (Fig. 3)"
@@ -28,6 +34,7 @@
     observer_poles = [-50.0, -50.0]
     tau = 0.01
     implemented_poles = [-100.0, -100.0, -100.0]   # instead of observer_poles and tau
+    checks = { settling_percent = 5 }   # over [simulation.checks], key by key
 
 A case inherits the top-level keys it does not set. ``frequency`` is in rad/s;
 ``unit = "deg"`` scales the amplitude by pi/180. For MIMO plants ``reference``,
@@ -49,6 +56,7 @@ from ..inert import check_label
 from ..model.expressions import parse_expression
 from ..model.plantfile import thaw
 from ..model.program import _drop_dirac
+from .checks import Checks, checks_from_table
 from .setpoint import setpoint_filter_reference, unit_text
 
 __all__ = ["Scenario", "scenario_from_table", "cases_from_table", "Reference", "default_perturbation",
@@ -57,7 +65,7 @@ __all__ = ["Scenario", "scenario_from_table", "cases_from_table", "Reference", "
 T_SYM = sp.Symbol("t", real=True)
 DEG = sp.Symbol("deg", real=True)
 _SIM_KEYS = {"duration", "substeps", "plant", "initial_state", "reference", "reference_derivatives",
-             "transient", "noise", "quantization", "seed", "cases", "expect"}
+             "transient", "noise", "quantization", "seed", "cases", "expect", "checks"}
 
 #: ``expect`` values: what the case's simulation is meant to show.
 EXPECT = ("stable", "unstable")
@@ -114,6 +122,8 @@ class Scenario:
     seed: int
     overrides: dict = field(default_factory=dict)
     expect: str | None = None
+    checks: Checks = field(default_factory=Checks)
+    scale_floors: tuple = ()      # per output: its [plant.scales] entry, or None
 
     def to_dict(self) -> dict:
         return {
@@ -125,7 +135,7 @@ class Scenario:
             "transient": self.transient, "noise": list(self.noise),
             "quantization": list(self.quantization), "seed": self.seed,
             "overrides": {k: v for k, v in self.overrides.items()},
-            "expect": self.expect,
+            "expect": self.expect, "checks": self.checks.to_dict(),
         }
 
 
@@ -201,8 +211,11 @@ def _per_output(value, plant, what, default):
     raise SimulationError(f"{what} must be a table keyed by output names {names}")
 
 
-def _build(t: Mapping, plant, name: str, title: str, overrides: dict) -> Scenario:
+def _build(t: Mapping, plant, name: str, title: str, overrides: dict,
+           checks: Checks | None = None) -> Scenario:
     where = "[simulation]" + (f" case {name!r}" if name != "main" else "")
+    if checks is None:
+        checks = checks_from_table(t.get("checks"), where)
     dur = float(_num(t.get("duration", 10.0), f"{where}.duration"))
     sub = int(_num(t.get("substeps", 4), f"{where}.substeps", integer=True))
     if sub > MAX_SUBSTEPS:
@@ -257,7 +270,21 @@ def _build(t: Mapping, plant, name: str, title: str, overrides: dict) -> Scenari
         raise SimulationError(f"{where}.seed must be a non-negative integer, got {seed}")
     return Scenario(name=name, title=title, duration=dur, substeps=sub, plant=which,
                     initial_state=tuple(x0), references=refs, transient=transient, noise=noise,
-                    quantization=quant, seed=seed, overrides=overrides, expect=expect)
+                    quantization=quant, seed=seed, overrides=overrides, expect=expect,
+                    checks=checks, scale_floors=scale_floors(plant))
+
+
+def scale_floors(plant) -> tuple:
+    """Per output: its ``[plant.scales]`` entry (its state's, when the output is a state),
+    or None: the floor of the output's scale in the transient checks (sim/checks.py)."""
+    given = dict(plant.scales)
+    out = []
+    for name, expr in zip(plant.output_names, plant.outputs):
+        v = given.get(str(name))
+        if v is None and getattr(expr, "is_Symbol", False):
+            v = given.get(str(expr))
+        out.append(float(v) if v is not None else None)
+    return tuple(out)
 
 
 def default_perturbation(plant) -> float:
@@ -318,8 +345,10 @@ def cases_from_table(table: Mapping | None, plant) -> list[Scenario]:
         merged = {**base, **{k: v for k, v in case.items() if k in _SIM_KEYS}}
         title = check_label(case.get("title", case["name"]), f"{where} ({case['name']}): title",
                             error=SimulationError)
+        checks = checks_from_table(case.get("checks"), f"{where} ({case['name']})",
+                                   checks_from_table(base.get("checks"), "[simulation]"))
         out.append(_build(merged, plant, case["name"], title,
-                          _overrides(case, where)))
+                          _overrides(case, where), checks))
     return out
 
 

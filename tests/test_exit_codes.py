@@ -1,0 +1,125 @@
+"""Exit codes that agree (docs/errors.md, "Exit codes"): the verbs that judge exit 1 on
+FAIL, the verbs that write exit 0 with one stderr line, --strict makes WARN exit 1; and
+run judges the CPU load."""
+
+from __future__ import annotations
+
+import pytest
+
+from ude_design.cli import main
+
+FIRST_ORDER = """
+name = "fo"
+[plant]
+states = ["x"]
+inputs = ["u"]
+outputs = ["x"]
+operating_point = { x = 0.0 }
+[plant.dynamics]
+x = "-x + u"
+[design]
+structure = "iol_ude"
+outer = { poles = [-5.0] }
+ude = { tau = 0.05 }
+sample_time = 0.001
+[simulation]
+duration = 2.0
+"""
+
+
+def _run(capsys, *argv):
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.fixture(scope="module")
+def fo_design(tmp_path_factory):
+    from ude_design.pipeline import load_design
+    path = tmp_path_factory.mktemp("fo") / "fo.toml"
+    path.write_text(FIRST_ORDER)
+    _, d, st = load_design(str(path))
+    return d, st
+
+
+def _timing(cycles_low, cycles_high, clock_hz=1e6, T=1e-3):
+    from ude_design.target.timing import StepTiming
+    return StepTiming(board="mps2-an386", core="cortex-m4", precision="float", samples=10,
+                      fault_samples=0, step={"mean": 1.0, "max": 1}, output={}, update={},
+                      cpi_low=1.0, cpi_high=1.0, cycles_low=cycles_low, cycles_high=cycles_high,
+                      clock_hz=clock_hz, sample_time=T)
+
+
+def test_run_judges_the_cpu_load(fo_design):
+    from ude_design.verdict import run_verdict
+    d, st = fo_design
+    assert st.verdict()[0] == "PASS"
+    # the budget at 1 MHz and T = 1 ms is 1000 cycles
+    v = run_verdict(d, st, timing=_timing(2000, 3000), timing_board="mps2-an386")
+    assert v.verdict == "FAIL"
+    (reason,) = v.fail
+    assert reason.startswith("CPU load 200 % at 1 MHz and T = 0.001 s (mps2-an386)")
+    v = run_verdict(d, st, timing=_timing(500, 1500))
+    assert v.verdict == "WARN" and v.warn[0].startswith("CPU load 50-150 % at 1 MHz")
+    assert run_verdict(d, st, timing=_timing(500, 999)).verdict == "PASS"
+    v = run_verdict(d, st, notes=["CPU load not judged: no target"])
+    assert v.verdict == "PASS" and v.to_dict()["notes"] == ["CPU load not judged: no target"]
+
+
+def test_every_verb_takes_strict():
+    from ude_design.cli import _parser
+    parser = _parser()
+    sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
+    for verb, p in sub.choices.items():
+        assert "--strict" in {s for a in p._actions for s in a.option_strings}, verb
+
+
+def test_design_exits_1_on_fail_and_strict_makes_warn_exit_1(capsys):
+    # wing-rock's paper design is WARN (gain margin 5.8 dB); observer poles at -50 make the
+    # implemented loop unstable (Routh: 100 * 2500 < b2 / tau), a FAIL
+    code, out, _ = _run(capsys, "design", "wing-rock", "-q")
+    assert code == 0 and out.startswith("linear verdict: WARN")
+    code, out, _ = _run(capsys, "design", "wing-rock", "-q", "--strict")
+    assert code == 1 and out.startswith("linear verdict: WARN")
+    code, out, _ = _run(capsys, "design", "wing-rock", "-q", "--observer-poles=-50,-50")
+    assert code == 1 and out.startswith("linear verdict: FAIL")
+
+
+def test_generate_writes_a_fail_design_with_one_line_and_strict_exits_1(capsys, tmp_path):
+    argv = ["generate", "wing-rock", "--observer-poles=-50,-50", "-q"]
+    code, _, err = _run(capsys, *argv, "-o", str(tmp_path / "a"))
+    assert code == 0 and (tmp_path / "a" / "wing_rock.c").exists()
+    lines = [ln for ln in err.splitlines() if "linear verdict is FAIL" in ln]
+    assert len(lines) == 1 and lines[0].startswith("warning: the design's linear verdict is FAIL")
+    code, _, _ = _run(capsys, *argv, "--strict", "-o", str(tmp_path / "b"))
+    assert code == 1 and (tmp_path / "b" / "wing_rock.c").exists()
+    code, _, err = _run(capsys, "generate", "wing-rock", "-q", "-o", str(tmp_path / "c"))
+    assert code == 0 and "FAIL" not in err
+
+
+@pytest.mark.slow
+def test_report_on_a_failing_case_exits_0_with_one_line(capsys, tmp_path):
+    # plain IOL on an unstable plant with the wrong input-gain sign in the true plant:
+    # x' = x + b u with b = -1 (nominal 1); the simulation diverges (FAIL in run)
+    path = tmp_path / "flip.toml"
+    path.write_text(FIRST_ORDER.replace('x = "-x + u"', 'x = "x + b*u"').replace(
+        "[design]", "[plant.nominal]\nb = 1.0\n[plant.true]\nb = -1.0\n[design]"))
+    code, _, err = _run(capsys, "report", str(path), "-o", str(tmp_path / "r"), "-q")
+    assert code == 0 and (tmp_path / "r" / "report.md").exists()
+    lines = [ln for ln in err.splitlines() if "FAIL" in ln]
+    assert lines == ["warning: the report holds a design whose verdict is FAIL (fo/main); "
+                     "written as asked"]
+    code, _, _ = _run(capsys, "report", str(path), "-o", str(tmp_path / "s"), "-q", "--strict")
+    assert code == 1
+
+
+@pytest.mark.slow
+def test_target_on_a_fail_design_prints_the_generate_warning(capsys, tmp_path):
+    from ude_design.target.cross import find_toolchain
+    if find_toolchain() is None:
+        pytest.skip("arm-none-eabi-gcc is not installed")
+    _, _, gen_err = _run(capsys, "generate", "wing-rock", "--observer-poles=-50,-50", "-q",
+                         "-o", str(tmp_path / "g"))
+    (line,) = [ln for ln in gen_err.splitlines() if "linear verdict is FAIL" in ln]
+    _, _, err = _run(capsys, "target", "wing-rock", "--observer-poles=-50,-50", "-q")
+    assert line in err.splitlines()

@@ -1,0 +1,260 @@
+"""The transient checks of the simulated verdict ([simulation.checks], ude_design/sim/checks.py),
+each on a plant of its own with the number worked out by hand."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from ude_design.errors import SimulationError
+
+
+def _run(text, tmp_path, **kw):
+    from ude_design.run import run_main
+    path = tmp_path / "plant.toml"
+    path.write_text(text)
+    out = tmp_path / "out"
+    summary = run_main(str(path), out, progress=lambda *a: None, target=False,
+                       precision="double", **kw)
+    return summary, json.loads((out / "summary.json").read_text())
+
+
+def _check(summary, check, signal="x", case="main"):
+    (c,) = [c for c in summary["simulation_checks"]
+            if c["check"] == check and c["signal"] == signal and c["case"] == case]
+    return c
+
+
+# x'' = u, outer poles -3 +- j sqrt(91): damping 3/10 = 0.3. A step from rest overshoots
+# by exp(-pi zeta / sqrt(1 - zeta^2)) = 37.2 % of the step (a second-order loop without
+# a zero); at damping 0.6 (poles -6 +- 8j) by 9.48 %.
+DOUBLE_INTEGRATOR = """
+name = "dint"
+[plant]
+states = ["x", "v"]
+inputs = ["u"]
+outputs = ["x"]
+operating_point = { x = 0.0, v = 0.0 }
+[plant.dynamics]
+x = "v"
+v = "u"
+[design]
+structure = "iol_udem"
+outer = { poles = POLES }
+ude = { tau = 0.005 }
+sample_time = 0.0005
+[simulation]
+plant = "nominal"
+duration = 4.0
+transient = 2.0
+initial_state = { x = 0.0, v = 0.0 }
+reference = { preset = "step", amplitude = 1.0 }
+"""
+
+
+def _overshoot(zeta):
+    return 100 * math.exp(-math.pi * zeta / math.sqrt(1 - zeta ** 2))
+
+
+@pytest.mark.slow
+def test_overshoot_of_an_underdamped_loop_warns_with_its_number(tmp_path):
+    text = DOUBLE_INTEGRATOR.replace("POLES", "[[-3.0, 9.539392014169456], [-3.0, -9.539392014169456]]")
+    summary, on_disk = _run(text, tmp_path)
+    c = _check(on_disk, "overshoot")
+    assert c["value"] == pytest.approx(_overshoot(0.3), abs=0.5)      # 37.2 %
+    assert c["threshold"] == 25 and c["passed"] is False
+    assert c["scale"] == pytest.approx(1.0)                 # |y(0) - r(0)| = 1, no travel
+    assert summary["verdict"] == "WARN"
+    (reason,) = [r for r in summary["reasons"] if "overshoots" in r]
+    assert reason.startswith("case main: x overshoots its final value 1 by 0.37")
+    assert "% of its 1 scale) at" in reason
+    # the peak of a second-order step: t = pi / w_d = pi / 9.539 s = 0.329 s
+    assert c["at_s"] == pytest.approx(math.pi / 9.539392014169456, abs=0.01)
+
+
+@pytest.mark.slow
+def test_a_well_damped_loop_passes_the_overshoot_check(tmp_path):
+    summary, _ = _run(DOUBLE_INTEGRATOR.replace("POLES", "[[-6.0, 8.0], [-6.0, -8.0]]"), tmp_path)
+    c = _check(summary, "overshoot")
+    assert c["value"] == pytest.approx(_overshoot(0.6), abs=0.5) and c["passed"]   # 9.48 %
+    assert summary["verdict"] == "PASS", summary["reasons"]
+
+
+# x' = u - L with the load L unknown to the nominal model (L = 0 there, 10 in the true
+# plant), held at its setpoint x = 1 from x(0) = 1. The controller starts with
+# d_hat = 0 (the nominal operating input is 0, so a bumpless start is the same), and the
+# ideal UDE gives d - d_hat = -L exp(-t/tau); with e' = -k e + ... the output error is
+#   y - r = L (exp(-t/tau) - exp(-k t)) / (k - 1/tau),
+# lowest at t* = ln(k tau) / (k - 1/tau). k = 5, tau = 0.05: t* = 92.4 ms, a dip of
+# 0.0315 L = 0.315 below the setpoint, 63 % of the output's 0.5 scale ([plant.scales]).
+LOAD = """
+name = "load"
+[plant]
+states = ["x"]
+inputs = ["u"]
+outputs = ["x"]
+operating_point = { x = 1.0 }
+[plant.scales]
+x = 0.5
+[plant.dynamics]
+x = "u - L"
+[plant.nominal]
+L = 0.0
+[plant.true]
+L = LOAD
+[design]
+structure = "iol_ude"
+outer = { poles = [-5.0] }
+ude = { tau = 0.05 }
+sample_time = 0.0005
+[simulation]
+plant = "true"
+duration = 3.0
+transient = 1.5
+initial_state = { x = 1.0 }
+reference = "1"
+"""
+
+
+def _dip(L, k=5.0, tau=0.05):
+    ts = math.log(k * tau) / (k - 1 / tau)
+    return ts, L * (math.exp(-k * ts) - math.exp(-ts / tau)) / (1 / tau - k)   # |y - r| at t*
+
+
+@pytest.mark.slow
+def test_a_dip_away_from_a_held_setpoint_warns(tmp_path):
+    summary, on_disk = _run(LOAD.replace("LOAD", "10.0"), tmp_path)
+    ts, dip = _dip(10.0)
+    assert dip == pytest.approx(0.315, abs=0.001) and ts == pytest.approx(0.0924, abs=1e-4)
+    c = _check(on_disk, "undershoot")
+    assert c["amount"] == pytest.approx(dip, rel=0.03)
+    assert c["value"] == pytest.approx(100 * dip / 0.5, rel=0.03) and not c["passed"]
+    assert c["at_s"] == pytest.approx(ts, abs=0.003)
+    assert c["scale"] == 0.5
+    assert summary["verdict"] == "WARN"
+    (reason,) = [r for r in summary["reasons"] if "away from its held setpoint" in r]
+    assert reason.startswith("case main: x moves 0.31") and "of its 0.5 scale) at 9" in reason
+    assert " ms;" in reason
+    # the UDE removes the load: the error settles (a settling failure would be a bug)
+    assert _check(on_disk, "settling")["passed"]
+
+
+@pytest.mark.slow
+def test_a_small_dip_passes(tmp_path):
+    # L = 2: a dip of 0.063, 12.6 % of the scale
+    summary, _ = _run(LOAD.replace("LOAD", "2.0"), tmp_path)
+    c = _check(summary, "undershoot")
+    assert c["value"] == pytest.approx(100 * _dip(2.0)[1] / 0.5, rel=0.03) and c["passed"]
+    assert summary["verdict"] == "PASS", summary["reasons"]
+
+
+# Plain IOL (no disturbance estimate) on x' = u - L: the loop settles where
+# k (r - y) = L, an error of L / k = 0.35 / 5 = 0.07 after a unit step from 0: 7 % of the
+# scale 1, outside the 5 % band (the old rule warned only above 10 %). From x(0) = 0 the
+# error is e(t) = L/k + (1 - L/k) exp(-k t): at the window's start t = 1.5 s, 0.070516.
+OFFSET = LOAD.replace('structure = "iol_ude"', 'structure = "iol"').replace(
+    'ude = { tau = 0.05 }\n', '').replace('initial_state = { x = 1.0 }', 'initial_state = { x = 0.0 }'
+    ).replace("[plant.scales]\nx = 0.5\n", "")
+
+
+@pytest.mark.slow
+def test_a_steady_offset_outside_the_settling_band_warns(tmp_path):
+    summary, on_disk = _run(OFFSET.replace("LOAD", "0.35"), tmp_path)
+    c = _check(on_disk, "settling")
+    e15 = 0.07 + 0.93 * math.exp(-5 * 1.5)
+    assert c["amount"] == pytest.approx(e15, rel=0.005)
+    assert c["value"] == pytest.approx(100 * e15, rel=0.005) and c["threshold"] == 5
+    assert not c["passed"]
+    assert summary["verdict"] == "WARN"
+    (reason,) = [r for r in summary["reasons"] if "does not follow the reference" in r]
+    assert "max |e| = 0.0705 after t >= 1.5 s" in reason and "settling_percent = 5" in reason
+    assert summary["metrics"]["verdict"] == "bounded"
+    # the band is a key: at 10 % the same run passes
+    text = OFFSET.replace("LOAD", "0.35").replace("[simulation]", "[simulation.checks]\n"
+                                                  "settling_percent = 10\n[simulation]")
+    (tmp_path / "b").mkdir()
+    summary, _ = _run(text, tmp_path / "b")
+    assert summary["verdict"] == "PASS", summary["reasons"]
+
+
+# x' = -x + u with |u| <= 1, asked to hold x = 2: the output ends at u_max = 1 (the
+# equilibrium of x' = -x + 1), the input on its upper limit for all of the last quarter.
+FIRST_ORDER_SAT = """
+name = "fos"
+[plant]
+states = ["x"]
+inputs = ["u"]
+outputs = ["x"]
+operating_point = { x = 0.0 }
+[plant.dynamics]
+x = "-x + u"
+[design]
+structure = "iol_ude"
+outer = { poles = [-5.0] }
+ude = { tau = 0.05 }
+sample_time = 0.001
+saturation = { min = -1.0, max = 1.0 }
+[simulation]
+plant = "nominal"
+duration = 8.0
+transient = 4.0
+initial_state = { x = 0.0 }
+reference = "2"
+"""
+
+
+@pytest.mark.slow
+def test_an_input_on_its_limit_warns_as_one_key(tmp_path):
+    summary, on_disk = _run(FIRST_ORDER_SAT, tmp_path)
+    sat = _check(on_disk, "saturated", "u")
+    assert sat["value"] == pytest.approx(100.0) and sat["threshold"] == 50 and not sat["passed"]
+    c = _check(on_disk, "settling")
+    # x -> 1: the error 1, half of the scale 2
+    assert c["amount"] == pytest.approx(1.0, abs=0.02) and c["value"] == pytest.approx(50, abs=1)
+    (reason,) = [r for r in summary["reasons"] if "actuator's reach" in r]
+    assert "u = 1 (the upper limit) for 100 % of t >= 6 s" in reason
+    assert summary["verdict"] == "WARN"
+
+
+def test_checks_table_is_read_per_case_and_refused_when_wrong():
+    from ude_design.model.plantfile import load_plant_file, thaw
+    from ude_design.sim.scenario import cases_from_table, scenario_from_table
+    pf = load_plant_file("wing-rock")
+    table = thaw(pf.simulation)
+    table["checks"] = {"overshoot_percent": 10}
+    table["cases"][0]["checks"] = {"settling_percent": 1}
+    main = scenario_from_table(table, pf.plant)
+    assert main.checks.overshoot_percent == 10 and main.checks.settling_percent == 5
+    first = cases_from_table(table, pf.plant)[0]
+    assert first.checks.overshoot_percent == 10 and first.checks.settling_percent == 1
+    for bad, word in (({"overshoot": 10}, "unknown key"), ({"settling_percent": -1}, "positive"),
+                      ({"saturated_percent": 150}, "at most 100"),
+                      ({"undershoot_percent": True}, "positive")):
+        with pytest.raises(SimulationError, match=word):
+            scenario_from_table({**thaw(pf.simulation), "checks": bad}, pf.plant)
+
+
+def test_each_output_has_its_own_scale():
+    # two outputs: a 100 V step and a 0.01 A output held at 0.01 from 0.0095. One scale for
+    # both (the old max |r|) would measure the current against 100.
+    from ude_design.sim.checks import output_scales
+    t = np.linspace(0, 1, 11)
+    r = np.column_stack([np.where(t > 0.5, 100.0, 0.0), np.full(11, 0.01)])
+    y = np.column_stack([np.zeros(11), np.full(11, 0.0095)])
+    s = output_scales(r, y, (None, None))
+    assert s[0] == 100.0                                  # the travel
+    assert s[1] == pytest.approx(0.0005)                  # |y(0) - r(0)|
+    # nothing moves: the floor, the [plant.scales] entry or 1e-6 |r|
+    flat = np.full((11, 1), 2.0)
+    assert output_scales(flat, flat, (0.5,))[0] == 0.5
+    assert output_scales(flat, flat, (None,))[0] == pytest.approx(2e-6)
+
+
+def test_the_sampled_radius_keeps_the_digits_that_say_why():
+    from ude_design.design.stability import _worst_text
+    assert _worst_text("discrete_nominal_plant", [1.000286 + 0j, 0.5]) == "|z| = 1.000286"
+    assert _worst_text("discrete_nominal_plant", [1.25, 0.5]) == "|z| = 1.25"
+    assert _worst_text("discrete_nominal_plant", [0.99999]) == "|z| = 0.99999"

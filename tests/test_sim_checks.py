@@ -258,3 +258,33 @@ def test_the_sampled_radius_keeps_the_digits_that_say_why():
     assert _worst_text("discrete_nominal_plant", [1.000286 + 0j, 0.5]) == "|z| = 1.000286"
     assert _worst_text("discrete_nominal_plant", [1.25, 0.5]) == "|z| = 1.25"
     assert _worst_text("discrete_nominal_plant", [0.99999]) == "|z| = 0.99999"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("plant,case", [("wing-rock", "fig3_uncertain"), ("wing-rock", "fig4_tracking"),
+                                        ("srv02", "fig6_square"), ("srv02", "fig7_sine")])
+def test_the_papers_figures_pass_every_check_with_the_defaults(plant, case):
+    """Fig. 3 holds the persistent disturbance of eq. 55: its error after t = 2 s stays at
+    0.0085 rad, 4.3 % of the 0.2 rad initial error (the default band is 5 %); Fig. 4
+    tracks a 20 deg sine from phi = 0.2 rad without leaving the band of its reference."""
+    from ude_design.model.plantfile import load_plant_file
+    from ude_design.pipeline import design_of
+    from ude_design.sim.checks import case_checks
+    from ude_design.sim.metrics import case_metrics
+    from ude_design.sim.scenario import cases_from_table
+    from ude_design.sim.simulate import simulate
+    from ude_design.verdict import check_reasons
+    pf = load_plant_file(plant)
+    (sc,) = [c for c in cases_from_table(pf.simulation, pf.plant) if c.name == case]
+    d = design_of(pf, **sc.overrides)
+    res = simulate(d, sc)
+    results = case_checks(res, d, case, sc.checks, floors=sc.scale_floors)
+    assert [c.check for c in results if c.signal == pf.plant.output_names[0]] == [
+        "overshoot", "undershoot", "settling"]
+    assert all(c.passed for c in results), [c.reason for c in results if not c.passed]
+    assert check_reasons(d, res, results) == []
+    assert case_metrics(res, case, pf.plant.name)["verdict"] == "converged"
+    if case == "fig3_uncertain":
+        (s,) = [c for c in results if c.check == "settling"]
+        # the band 5 % holds it; the issue's first choice of 2 % would not
+        assert 2.0 < s.value < 5.0 and s.scale == pytest.approx(0.2)

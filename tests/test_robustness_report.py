@@ -33,7 +33,10 @@ def test_1d_grid_figure_marks_the_linear_boundary(tmp_path):
     assert b["crossings"][0] == pytest.approx(r.summary["answers"]["b_ratio"]["linear"][1], rel=4e-3)
     fig = grid1d_figure(r)
     axes = fig.axes
-    assert len(axes) == 2
+    # the two metrics, then the simulated classes, each on its own row
+    assert len(axes) == 3
+    assert [t.get_text() for t in axes[2].get_yticklabels()] == [
+        "converged", "bounded", "limit cycle", "saturated", "unstable", "infeasible"]
     assert all(_labelled(ax) or ax.get_ylabel() for ax in axes)
     assert "b_ratio" in axes[-1].get_xlabel() and "|u|" in axes[1].get_ylabel()
     lines = [ln for ln in axes[0].get_lines() if ln.get_label() == "linear boundary"]

@@ -31,7 +31,11 @@ from ..design import structures  # noqa: E402
 __all__ = ["write_report", "grid1d_figure", "grid2d_figure", "montecarlo_figure", "worst_figure",
            "axis_label", "nominal_point"]
 
-COLOURS = {"converged": "tab:green", "bounded": "tab:orange", "unstable": "tab:red"}
+#: One colour per simulated class (docs/robustness.md), in the order of their rows.
+COLOURS = {"converged": "tab:green", "bounded": "tab:olive", "limit_cycle": "tab:purple",
+           "saturated": "tab:orange", "unstable": "tab:red", "infeasible": "tab:gray"}
+MARKERS = {"converged": "o", "bounded": "o", "limit_cycle": "s", "saturated": "D",
+           "unstable": "x", "infeasible": "v"}
 METRICS = (("max_abs_error_after_transient", "max |r - y| after the transient"),
            ("peak_abs_u", "peak |u|"))
 
@@ -99,15 +103,29 @@ def grid1d_figure(result):
     s = result.samples
     name = result.summary["axes"][0]["name"]
     x = np.array([r["parameters"][name] for r in s])
-    fig, axes = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
+    fig, axes = plt.subplots(3, 1, figsize=(8, 8.2), sharex=True,
+                             gridspec_kw={"height_ratios": [3, 3, 2]})
     b = result.boundary or {}
+    # the bottom panel: each class its own row and colour
+    classes = list(COLOURS)
+    for row, verdict in enumerate(classes):
+        sel = np.array([r["sim_verdict"] == verdict for r in s])
+        if np.any(sel):
+            axes[2].scatter(x[sel], np.full(int(sel.sum()), row), c=COLOURS[verdict],
+                            marker=MARKERS[verdict], s=22, zorder=2)
+    axes[2].set_yticks(range(len(classes)))
+    axes[2].set_yticklabels([c.replace("_", " ") for c in classes], fontsize=8)
+    axes[2].set_ylim(len(classes) - 0.5, -0.5)
+    axes[2].set_ylabel("simulated class")
+    axes[2].grid(True, alpha=0.3, axis="x", which="both")
     for ax, (key, _) in zip(axes, METRICS):
         v, top = _plot_value(s, key)
         ax.plot(x, v, "-", color="0.7", lw=0.8, zorder=1)
         for verdict, colour in COLOURS.items():
             sel = np.array([r["sim_verdict"] == verdict for r in s])
             if np.any(sel):
-                ax.scatter(x[sel], v[sel], c=colour, s=22, label=f"simulated: {verdict}", zorder=2)
+                ax.scatter(x[sel], v[sel], c=colour, marker=MARKERS[verdict], s=22,
+                           label=f"simulated: {verdict.replace('_', ' ')}", zorder=2)
         for j, c in enumerate(b.get("crossings", [])):
             ax.axvline(c, color="k", ls="--", lw=1, label="linear boundary" if j == 0 else None)
         lin_unst = np.array([r["linear_stable"] is False for r in s])
@@ -152,15 +170,18 @@ def grid2d_figure(result):
     b = result.boundary or {}
     for ax, (key, _) in zip(axes, METRICS):
         Z = _values(s, key).reshape(len(v1), len(v2))
-        unst = np.array([r["sim_verdict"] == "unstable" for r in s]).reshape(len(v1), len(v2))
+        cls = np.array([r["sim_verdict"] for r in s]).reshape(len(v1), len(v2))
         with np.errstate(divide="ignore", invalid="ignore"):
             L = np.log10(np.where(Z > 0, Z, np.nan))
         mesh = ax.pcolormesh(_edges(v1, log1), _edges(v2, log2), L.T, cmap="viridis", shading="flat")
         cb = fig.colorbar(mesh, ax=ax)
         cb.set_label("log10 " + _metric_label(result, key))
-        if np.any(unst):
-            X1, X2 = np.meshgrid(v1, v2, indexing="ij")
-            ax.scatter(X1[unst], X2[unst], marker="x", c="tab:red", s=16, label="simulated: unstable")
+        X1, X2 = np.meshgrid(v1, v2, indexing="ij")
+        for verdict, colour in COLOURS.items():     # every class not counted stable
+            sel = cls == verdict
+            if verdict not in ("converged", "bounded") and np.any(sel):
+                ax.scatter(X1[sel], X2[sel], marker=MARKERS[verdict], c=colour, s=16,
+                           label=f"simulated: {verdict.replace('_', ' ')}")
         if b.get("stable") is not None and b.get("values") and len(b["values"]) == 2:
             b1, b2 = np.array(b["values"][0]), np.array(b["values"][1])
             S = np.array([np.nan if v is None else float(v) for v in b["stable"]]).reshape(len(b1), len(b2))
@@ -198,7 +219,8 @@ def montecarlo_figure(result):
     n = len(s)
     for ax, (key, _) in zip(axes, METRICS):
         for label, sel, style in (("all samples", lambda r: True, dict(color="0.5", lw=2.5)),
-                                  ("stable samples", lambda r: r["sim_verdict"] != "unstable",
+                                  ("stable samples",
+                                   lambda r: r["sim_verdict"] in ("converged", "bounded"),
                                    dict(color="tab:blue", lw=1.2))):
             v = np.sort([r[key] for r in s if sel(r) and r[key] is not None and r[key] > 0])
             if len(v):
@@ -263,11 +285,14 @@ def _g(v, fmt=".4g"):
     return "n/a" if v is None else format(v, fmt)
 
 
-def _interval(iv, unit=""):
+def _interval(iv, edge=None, unit=""):
+    """``[lo, hi]``; an end at the edge of what was tried says so (``>= 2.70 (grid edge)``),
+    never beyond it."""
     if iv is None:
-        return "unstable at b_ratio = 1"
-    lo = "< 0.001" if iv[0] is None else f"{iv[0]:.4g}"
-    hi = "> 1000" if iv[1] is None else f"{iv[1]:.4g}"
+        return "not stable at b_ratio = 1"
+    edge = edge or [False, False]
+    lo = "n/a" if iv[0] is None else (f"<= {iv[0]:#.3g} (grid edge)" if edge[0] else f"{iv[0]:.4g}")
+    hi = "n/a" if iv[1] is None else (f">= {iv[1]:#.3g} (grid edge)" if edge[1] else f"{iv[1]:.4g}")
     return f"[{lo}, {hi}]{unit}"
 
 
@@ -280,11 +305,14 @@ def answer_lines(result) -> list:
              "fixed effects applied), each scanned alone.", ""]
     br = a.get("b_ratio", {})
     if "linear" in br:
-        cont = (f"continuous loop {_interval(br['linear_continuous'])}" if br.get("continuous_defined", True)
+        cont = (f"continuous loop {_interval(br['linear_continuous'], br.get('linear_continuous_grid_edge'))}"
+                if br.get("continuous_defined", True)
                 else f"continuous loop not defined ({sm['structure']} is discrete-time)")
         lines.append(f"- **b_ratio interval of stability** (true input gain over b0): linear, {cont}"
                      f"; with the sampled loop at T = {T:g} s "
-                     f"{_interval(br['linear'])}; simulated {_interval(br['simulated'])} (grid points).")
+                     f"{_interval(br['linear'], br.get('linear_grid_edge'))}; simulated "
+                     f"{_interval(br['simulated'], br.get('simulated_grid_edge'))} (converged or "
+                     "bounded, grid points).")
     else:
         lines.append(f"- b_ratio: {br.get('note', 'n/a')}")
     dl = a["delay"]
@@ -292,7 +320,9 @@ def answer_lines(result) -> list:
         else ("no limit found up to 1000 samples" if dl["linear_s"] is None else
               f"{dl['linear_s']:.4g} s ({dl['linear_samples']} samples; {dl['first_unstable_samples']} "
               "samples are unstable)")
-    sim = "n/a" if dl["simulated_s"] is None else f"{dl['simulated_s']:.4g} s"
+    sim = "n/a" if dl["simulated_s"] is None else (
+        f">= {dl['simulated_s']:.4g} s (grid edge)" if dl.get("simulated_grid_edge")
+        else f"{dl['simulated_s']:.4g} s")
     lines.append(f"- **largest delay of u**: linear (whole samples, z^-k) {lin}; simulated "
                  f"(quarter-sample grid) {sim}.")
     sp = a.get("stable_probability")
@@ -360,6 +390,8 @@ def write_report(result, out_dir: str | Path | None = None) -> list:
               "## Verdicts", "",
               "| | count | fraction |", "|---|---|---|",
               f"| stable in simulation (converged or bounded) | {sm['stable']} | {_g(sm['stable_fraction'])} |",
+              f"| meets the spec (converged) | {sm.get('meets_spec', 'n/a')} | "
+              f"{_g(sm.get('meets_spec_fraction'))} |",
               *[f"| simulated: {v} | {c} | {c / sm['samples']:.4g} |" for v, c in sm["sim_verdicts"].items()],
               f"| linear: stable (of {sm['linear_judged']} judged) | "
               f"{round((sm['linear_stable_fraction'] or 0) * sm['linear_judged'])} | "
@@ -392,8 +424,11 @@ def write_report(result, out_dir: str | Path | None = None) -> list:
               "- Linear verdict: the implemented loop with the sample's plant, linearised at its own "
               "closed-loop equilibrium, continuous and sampled (a delay of k whole samples as z^-k); any "
               "other delay is judged by simulation only. A time-varying true plant is frozen at t = 0.",
-              "- Simulated verdict: the metrics and words of `run` (converged, bounded, unstable); "
-              "stable means converged or bounded.",
+              "- Simulated class: converged (within settling_percent), bounded (a persistent "
+              "error), limit_cycle (a self-sustained oscillation), saturated (an input on a limit "
+              "for saturated_percent of the last quarter), unstable, infeasible (the equilibrium "
+              "input at the final setpoint lies outside the saturation limits); stable means "
+              "converged or bounded, meeting the spec converged alone.",
               f"- Simulation rate this run: {_g(rate, '.1f')} samples/s"
               + (f"; {sm['design_points']} design points at {_g(sm.get('design_points_per_second'), '.2f')}/s"
                  if "design_points" in sm else "") + ".",

@@ -58,7 +58,7 @@ from ...model.plantfile import PlantFile, load_plant_file, parse_plant_file, res
 from ...outdir import (MANIFEST, atomic_write, check_output_target, record_entries,
                        remove_own_entries, temporary_name, write_failure)
 from ..scenario import Scenario, cases_from_table, scenario_from_table
-from .context import DesignContext
+from .context import CLASSES, STABLE_CLASSES, DesignContext
 from .draws import sample_values
 from .progress import Progress
 from .spec import CampaignSpec, campaign_from_table, check_delay
@@ -835,14 +835,16 @@ def _write_json_pretty(path: Path, obj, out: Path) -> None:
 
 # ------------------------------------------------------------------ summary
 def _stable(rec) -> bool:
-    return rec["sim_verdict"] in ("converged", "bounded")
+    return rec["sim_verdict"] in STABLE_CLASSES
 
 
-_RANK = {"unstable": 2, "bounded": 1, "converged": 0}
+_RANK = {"unstable": 5, "infeasible": 4, "saturated": 3, "limit_cycle": 3, "bounded": 1,
+         "converged": 0}
 
 
 def worst_key(rec):
-    """Order of badness: unstable > bounded > converged, then error, then peak |u|."""
+    """Order of badness: unstable > infeasible > saturated, limit_cycle > bounded > converged,
+    then error, then peak |u|."""
     e = rec["max_abs_error_after_transient"]
     u = rec["peak_abs_u"]
     return (_RANK[rec["sim_verdict"]], math.inf if e is None else e, math.inf if u is None else u,
@@ -872,6 +874,9 @@ def summarize(records: list, prep: Prepared, timing: dict) -> dict:
         "samples": n,
         "stable": k,
         "stable_fraction": k / n if n else None,
+        "meets_spec": sum(r["sim_verdict"] == "converged" for r in records),
+        "meets_spec_fraction": (sum(r["sim_verdict"] == "converged" for r in records) / n
+                                if n else None),
         "stable_ci95": list(wilson(k, n)) if mc and n else None,
         "stable_ci95_method": "wilson" if mc else None,
         "stable_ci95_clopper_pearson": list(clopper_pearson(k, n)) if mc and n else None,
@@ -880,8 +885,7 @@ def summarize(records: list, prep: Prepared, timing: dict) -> dict:
         "disagreements": {"count": len(a) + len(b), "linear_stable_sim_unstable": len(a),
                           "linear_unstable_sim_stable": len(b),
                           "indices": sorted(a + b)[:50]},
-        "sim_verdicts": {v: sum(r["sim_verdict"] == v for r in records)
-                         for v in ("converged", "bounded", "unstable")},
+        "sim_verdicts": {v: sum(r["sim_verdict"] == v for r in records) for v in CLASSES},
         "quantiles": {key: quantiles(r[key] for r in records)
                       for key in ("max_abs_error_after_transient", "rms_error", "peak_abs_u")},
         "worst": None if worst is None else {

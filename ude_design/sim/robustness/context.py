@@ -25,10 +25,12 @@ import warnings
 from dataclasses import replace
 
 import numpy as np
+import sympy as sp
 
 from ...design import structures
 from ...design.load import analysis_of
 from ...errors import SimulationError
+from ...model.plant import TIME
 from ...design.spec import DesignSpec, design as make_design
 from ..metrics import _after_transient
 from ..simulate import meas_output_map
@@ -38,7 +40,8 @@ from .model import input_matrix_case, sample_plant
 from .runner import ScenarioArrays, load_harness
 from .spec import KNOBS
 
-__all__ = ["DesignContext", "design_for", "scenario_arrays", "sim_outcomes", "noise_seed"]
+__all__ = ["DesignContext", "design_for", "scenario_arrays", "sim_outcomes", "noise_seed", "CLASSES",
+           "STABLE_CLASSES", "constant_reference"]
 
 WHOLE_TOL = 1e-9
 
@@ -77,28 +80,71 @@ def scenario_arrays(design, scenario) -> ScenarioArrays:
     r_out = ref[:, offs]
     after = _after_transient(t, r_out, scenario.transient).astype(np.uint8)
     plant = design.plant
+    travel = float(np.max(np.max(r_out, axis=0) - np.min(r_out, axis=0))) if N else 0.0
     return ScenarioArrays(N=N, substeps=scenario.substeps, T=T,
                           x0=np.array(scenario.initial_state, float), ref=ref, after=after,
                           u0=np.array([float(v) for v in plant.operating_input]),
-                          ref_scale=float(np.max(np.abs(r_out))) if N else 0.0)
+                          ref_scale=travel, ref_max=float(np.max(np.abs(r_out))) if N else 0.0)
 
 
-def sim_outcomes(raw: dict, sa: ScenarioArrays, m: int) -> dict:
-    """The per-sample metrics and verdicts of :mod:`ude_design.sim.metrics` from the C outputs."""
+def constant_reference(sa: ScenarioArrays) -> bool:
+    """Every output's reference constant over the run's second half (a final setpoint)."""
+    if sa.N < 2:
+        return True
+    tail = sa.ref[sa.N // 2:]
+    span = np.max(tail, axis=0) - np.min(tail, axis=0)
+    return bool(np.all(span <= 1e-12 * np.maximum(np.max(np.abs(tail), axis=0), 1.0)))
+
+
+#: The classes of a simulated sample (docs/robustness.md), and those counted stable.
+CLASSES = ("converged", "bounded", "limit_cycle", "saturated", "unstable", "infeasible")
+STABLE_CLASSES = ("converged", "bounded")
+
+#: A limit cycle turns at least this often in the last quarter (two periods) and keeps
+#: at least this share of the third quarter's error envelope (no decay).
+CYCLE_TURNS = 4
+CYCLE_KEEP = 0.8
+
+
+def sim_outcomes(raw: dict, sa: ScenarioArrays, m: int, *, checks=None, cycle_possible=None) -> dict:
+    """The per-sample metrics and classes from the C outputs (docs/robustness.md):
+
+    * ``unstable``: diverged, or a growing error (as :mod:`ude_design.sim.metrics`);
+    * ``converged``: the last quarter within ``settling_percent`` of the scale;
+    * ``saturated``: an input on a saturation limit for ``saturated_percent`` of the
+      last quarter or more;
+    * ``limit_cycle``: where ``cycle_possible`` (a constant reference, a time-invariant
+      true plant, no measurement noise), an error that turns at least
+      :data:`CYCLE_TURNS` times in the last quarter and keeps :data:`CYCLE_KEEP` of the
+      third quarter's envelope;
+    * ``bounded``: otherwise (a persistent disturbance).
+
+    The scale is ``max(travel, |e(0)|, 1e-6 max |r|)`` over the outputs together."""
+    from ..checks import Checks
+    checks = checks or Checks()
     completed = raw["completed"].astype(int)
     diverged = raw["diverged"] != 0
     N = sa.N
     q = max(1, N // 4)
     last = raw["last_quarter"]
     third = raw["third_quarter"] if N >= 2 * q else last
-    scale = np.maximum(np.maximum(sa.ref_scale, raw["e0"]), 1e-6)
+    scale = np.maximum(np.maximum(sa.ref_scale, raw["e0"]), max(1e-6 * sa.ref_max, 1e-300))
+    B = len(completed)
+    sat_share = (raw["sat_last"] / q) if "sat_last" in raw else np.zeros(B)
+    turns = raw["turns_last"] if "turns_last" in raw else np.zeros(B)
+    possible = np.zeros(B, bool) if cycle_possible is None else np.broadcast_to(cycle_possible, (B,))
     with np.errstate(invalid="ignore"):
         unstable = diverged | ((last > 2 * third) & (last > 0.1 * scale))
-        converged = ~unstable & (last <= 0.02 * scale)
-    verdict = np.where(unstable, "unstable", np.where(converged, "converged", "bounded"))
+        converged = ~unstable & (last <= checks.settling_percent / 100 * scale)
+        saturated = ~unstable & ~converged & (100 * sat_share >= checks.saturated_percent)
+        cycle = (~unstable & ~converged & ~saturated & possible & (turns >= CYCLE_TURNS)
+                 & (last >= CYCLE_KEEP * third))
+    verdict = np.where(unstable, "unstable", np.where(converged, "converged", np.where(
+        saturated, "saturated", np.where(cycle, "limit_cycle", "bounded"))))
     with np.errstate(all="ignore"):
         rms = np.sqrt(raw["sumsq_err"] / np.maximum(completed * m, 1))
     return {"verdict": verdict, "completed": completed, "diverged": diverged,
+            "saturated_share": 100 * sat_share, "turns": turns,
             "max_err": np.where(raw["max_err_after"] >= 0, raw["max_err_after"], np.nan),
             "rms": np.where(completed > 0, rms, np.nan),
             "peak_u": np.where(completed > 0, raw["peak_u"], np.nan),
@@ -139,6 +185,9 @@ class DesignContext:
                 raise
             self.S1 = None          # b_ratio is undefined for this case plant
         self.sa = scenario_arrays(self.design, scenario)
+        self.time_invariant = not any(sp.sympify(e).has(TIME) for e in self.sp_plant.rhs)
+        self.constant_reference = constant_reference(self.sa)
+        self._equilibria = None
         self.linear = LinearBatch(self.design, self.sp_plant)
         self.eq37 = eq37_stable(self.design)
         self.map = meas_output_map(self.design)
@@ -207,10 +256,46 @@ class DesignContext:
         return h.run(self.sa, pay["P"], pay["delay"], pay["noise"], pay["qstep"], pay["indices"],
                      noise_seed(self.spec.seed), trajectories=trajectories)
 
+    # ----------------------------------------------------------------- classes
+    def outcomes(self, raw: dict, values: dict) -> dict:
+        """:func:`sim_outcomes` with the case's ``[simulation.checks]`` and, per sample,
+        whether a limit cycle can be told from a forced response (a constant reference, a
+        time-invariant true plant, no measurement noise)."""
+        B = len(raw["completed"])
+        noise = self.inputs(values, B)["noise"]
+        quiet = np.all(noise == 0, axis=1) if noise.size else np.ones(B, bool)
+        possible = quiet & self.constant_reference & self.time_invariant
+        return sim_outcomes(raw, self.sa, self.m, checks=getattr(self.scenario, "checks", None),
+                            cycle_possible=possible)
+
+    def equilibrium_inputs(self, values: dict, B: int):
+        """``(U (B, m), infeasible (B,))`` at the final setpoint (:mod:`.feasible`), or
+        ``(None, all False)`` where not judged: no saturation limits, a reference that
+        does not end constant, or a true plant that varies with time."""
+        sat = self.design.saturation
+        if not (sat and self.constant_reference and self.time_invariant) or self.sa.N == 0:
+            return None, np.zeros(B, bool)
+        if self._equilibria is None:
+            from .feasible import EquilibriumInputs
+            self._equilibria = EquilibriumInputs(self.design, self.sp_plant)
+        offs, off = [], 0
+        for lam in self.design.analysis.relative_degree:
+            offs.append(off)
+            off += lam + 1
+        U, found = self._equilibria.solve(self.inputs(values, B)["P"], self.sa.ref[-1, offs])
+        lo = np.array([v[0] for v in sat], float)
+        hi = np.array([v[1] for v in sat], float)
+        tol = 1e-9 * np.maximum(1.0, np.maximum(np.abs(lo), np.abs(hi)))
+        with np.errstate(invalid="ignore"):
+            outside = np.any((U < lo - tol) | (U > hi + tol), axis=1)
+        U = np.where(found[:, None], U, np.nan)
+        return U, found & outside
+
     # ----------------------------------------------------------------- records
     def records(self, indices, values: dict, lin: dict, raw: dict) -> list:
         """The sample records of ``robustness.json`` (see docs/robustness.md)."""
-        out = sim_outcomes(raw, self.sa, self.m)
+        out = self.outcomes(raw, values)
+        U, infeasible = self.equilibrium_inputs(values, len(np.asarray(indices)))
         names = self.spec.names
         recs = []
         T = self.design.sample_time
@@ -245,7 +330,10 @@ class DesignContext:
                 "linear_stable": lin_stable,
                 "linear": {"continuous": cont, "sampled": samp, "equilibrium_found": found,
                            "note": "; ".join(notes)},
-                "sim_verdict": str(out["verdict"][b]),
+                "sim_verdict": "infeasible" if infeasible[b] else str(out["verdict"][b]),
+                "equilibrium_input": (None if U is None or not np.all(np.isfinite(U[b]))
+                                      else [float(v) for v in U[b]]),
+                "saturated_percent": _fin(out["saturated_share"][b]),
                 "max_abs_error_after_transient": _fin(out["max_err"][b]),
                 "rms_error": _fin(out["rms"][b]),
                 "peak_abs_u": _fin(out["peak_u"][b]),

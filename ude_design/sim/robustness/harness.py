@@ -13,7 +13,10 @@ which simulates ``B`` samples over ``N`` controller samples in one call:
   RK4 with ``substeps`` steps (a delay that is not a whole number of substeps
   splits the substep in which the delayed input switches), and accumulate the
   metrics of :mod:`ude_design.sim.metrics` (max error after the transient, sum of
-  squared errors, peak ``|u|``, the error envelopes of the last two quarters);
+  squared errors, peak ``|u|``, the error envelopes of the last two quarters; in
+  the last quarter, the steps with an input on a saturation limit, ``sat_last``,
+  and the turns of the first output's error, ``turns_last``: how often it changes
+  direction, the sign of an oscillation; ``e_prev`` and ``de_dir`` are their work);
 * measurement noise is Gaussian from a counter-based generator keyed by
   ``(seed, sample index, step, channel)`` (splitmix64 finaliser, Box-Muller), so a
   sample's noise does not depend on which batch or worker runs it;
@@ -35,6 +38,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import casadi as ca
+import numpy as np
 import sympy as sp
 
 from ...codegen.cemit import emit_function
@@ -52,7 +56,8 @@ CFLAGS = ["-std=c99", "-O3", "-ffp-contract=off", "-fno-fast-math", "-shared", "
 
 #: Per-sample outputs of ``ude_batch``, in order.
 OUT_FIELDS = ("completed", "diverged", "max_err_after", "sumsq_err", "peak_u", "e0",
-              "last_quarter", "third_quarter", "faults", "init_failed")
+              "last_quarter", "third_quarter", "faults", "init_failed", "sat_last", "turns_last",
+              "e_prev", "de_dir")
 NOUT = len(OUT_FIELDS)
 
 
@@ -134,6 +139,15 @@ def harness_source(design, sp_plant: SamplePlant, name: str) -> tuple[str, dict]
         offs.append(off)
         off += lam + 1
     src.append(f"static const int ref_off[NU] = {{{', '.join(str(o) for o in offs)}}};")
+    sat = design.saturation or ()
+
+    def lim(v):
+        return repr(float(v)) if np.isfinite(v) else ("HUGE_VAL" if v > 0 else "-HUGE_VAL")
+    src.append(f"#define NSAT {1 if sat else 0}")
+    src.append("static const double sat_lo[NU] = {"
+               + ", ".join(lim(sat[i][0]) if sat else "-HUGE_VAL" for i in range(m)) + "};")
+    src.append("static const double sat_hi[NU] = {"
+               + ", ".join(lim(sat[i][1]) if sat else "HUGE_VAL" for i in range(m)) + "};")
     src.append("")
     body = _C_BODY.replace("@STATE_TRAJ@", "                for (i = 0; i < NS; ++i) row[3 * NU + i] = "
                            "(double)st[b].x[i];" if ns else "")
@@ -294,6 +308,27 @@ int ude_batch(long B, long N, int sub, double T, double blowup, const double *x0
                 } else if (k >= N - 2 * q) {
                     if (ea > o[7]) o[7] = ea;
                 }
+            }
+            if (k >= N - q && NSAT) {          /* an input on a saturation limit */
+                int on = 0;
+                for (i = 0; i < NU; ++i) {
+                    const double uv = (double)uc[i];
+                    if (fabs(uv - sat_hi[i]) <= 1e-9 * fmax(1.0, fabs(sat_hi[i]))
+                        || fabs(uv - sat_lo[i]) <= 1e-9 * fmax(1.0, fabs(sat_lo[i]))) on = 1;
+                }
+                if (on) o[10] += 1.0;
+            }
+            {                                   /* turns of the first output's error */
+                const double ev = r[ref_off[0]] - y[0];
+                if (k > 0) {
+                    const double de = ev - o[12];
+                    if (fabs(de) > 1e-12 * (fabs(ev) + fabs(o[12])) && de == de) {
+                        const double dir = de > 0.0 ? 1.0 : -1.0;
+                        if (k >= N - q && o[13] != 0.0 && dir != o[13]) o[11] += 1.0;
+                        o[13] = dir;
+                    }
+                }
+                o[12] = ev;
             }
             if (traj != NULL) {
                 double *row = traj + (b * N + k) * W;

@@ -30,7 +30,8 @@ class ScenarioArrays:
     ref: np.ndarray         # (N, nref)
     after: np.ndarray       # (N,) uint8
     u0: np.ndarray          # (m,)
-    ref_scale: float        # max |r| over the run (metrics scale)
+    ref_scale: float        # the reference's travel, max r - min r (the metrics' scale)
+    ref_max: float = 0.0    # max |r| (the scale's floor, 1e-6 of it)
 
 
 class BatchHarness:

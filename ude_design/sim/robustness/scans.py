@@ -33,7 +33,7 @@ import sympy as sp
 
 from ...design import structures
 from ...model.plant import TIME
-from .context import DesignContext
+from .context import STABLE_CLASSES, DesignContext
 from .spec import Axis, CampaignSpec
 
 __all__ = ["answers", "linear_boundary", "worst_trajectory"]
@@ -73,14 +73,21 @@ def _sim_stable(ctx, indices=None, **arrays):
     ``SCAN_INDEX``, default ``0..n-1``) pick each run's noise stream."""
     n = max(len(np.atleast_1d(v)) for v in arrays.values())
     vals = _values(ctx, n, **arrays)
-    from .context import sim_outcomes
     offsets = np.arange(n) if indices is None else np.asarray(indices)
     raw = ctx.simulate(SCAN_INDEX + offsets, vals)
-    out = sim_outcomes(raw, ctx.sa, ctx.m)
-    return out["verdict"]
+    return ctx.outcomes(raw, vals)["verdict"]
 
 
-def _edges(pred, lo=1e-3, hi=1e3, n=601, rounds=4):
+def _stable_of(verdicts) -> np.ndarray:
+    """The simulated classes counted stable (``converged``, ``bounded``)."""
+    return np.isin(np.asarray(verdicts), STABLE_CLASSES)
+
+
+#: The linear b_ratio scan's range.
+SCAN_LO, SCAN_HI = 1e-3, 1e3
+
+
+def _edges(pred, lo=SCAN_LO, hi=SCAN_HI, n=601, rounds=4):
     """The stable run of ``pred`` (vectorised) around 1 on a log grid, edges refined."""
     grid = np.geomspace(lo, hi, n)
     i1 = int(np.argmin(np.abs(np.log(grid))))
@@ -130,7 +137,7 @@ def _bisect_sim_edges(ctx, brackets, indices=None) -> list:
     bad = {k: float(brackets[k][1]) for k in live}
     for _ in range(SIM_EDGE_STEPS if live else 0):
         mids = np.array([np.sqrt(good[k] * bad[k]) for k in live])
-        ok = _sim_stable(ctx, indices=streams, b_ratio=mids) != "unstable"
+        ok = _stable_of(_sim_stable(ctx, indices=streams, b_ratio=mids))
         for k, mid, v in zip(live, mids, ok):
             if v:
                 good[k] = float(mid)
@@ -148,7 +155,7 @@ def _b_ratio_answer(ctx) -> dict:
     hi = (ref[1] if ref and ref[1] else 1e3)
     grid = np.unique(np.concatenate([np.geomspace(max(lo / 1.5, 1e-3), min(hi * 1.5, 1e3), 41), [1.0]]))
     verdicts = _sim_stable(ctx, b_ratio=grid)
-    stable = verdicts != "unstable"
+    stable = _stable_of(verdicts)
     i1 = int(np.nonzero(grid == 1.0)[0][0])
     sim = None
     if stable[i1]:
@@ -160,13 +167,29 @@ def _b_ratio_answer(ctx) -> dict:
         sim = _bisect_sim_edges(ctx, [(grid[a], grid[a - 1]) if a > 0 else None,
                                       (grid[b], grid[b + 1]) if b < len(grid) - 1 else None],
                                 indices=[a, b])
+        # an end at the grid's edge is that edge: what was tried, never beyond it
+        sim_edge = [a == 0, b == len(grid) - 1]
+        sim = [float(grid[0]) if sim_edge[0] else sim[0], float(grid[-1]) if sim_edge[1] else sim[1]]
+    else:
+        sim_edge = [False, False]
+
+    def at_edge(edges):
+        if edges is None:
+            return None, [False, False]
+        flags = [edges[0] is None, edges[1] is None]
+        return [SCAN_LO if flags[0] else edges[0], SCAN_HI if flags[1] else edges[1]], flags
+    both_edges, both_flags = at_edge(both_edges)
+    cont_edges, cont_flags = at_edge(cont_edges)
     return {"linear": both_edges, "linear_continuous": cont_edges,
+            "linear_grid_edge": both_flags, "linear_continuous_grid_edge": cont_flags,
+            "simulated_grid_edge": sim_edge,
             "continuous_defined": bool(ctx.linear.continuous_defined), "simulated": sim,
             "simulated_grid": [float(v) for v in grid], "simulated_verdicts": [str(v) for v in verdicts],
             "note": "true input gain over b0, other parameters as in the case; linear edges to 1e-6 "
-                    "relative, simulated edges bisected to 0.14 % between the stable and the unstable "
-                    "point of a 41-point log grid; null: beyond the "
-                    "scanned range [1e-3, 1e3] or unstable at 1"}
+                    "relative, simulated edges bisected to 0.14 % between the stable (converged or "
+                    "bounded) and the first other point of a 41-point log grid; an end at the edge "
+                    "of its grid ([1e-3, 1e3] linear, simulated_grid's ends) is that edge, flagged "
+                    "in *_grid_edge; simulated null: not stable at 1"}
 
 
 def _delay_answer(ctx) -> dict:
@@ -183,19 +206,20 @@ def _delay_answer(ctx) -> dict:
     top = (first if first is not None else 8) + 2
     grid = np.arange(0, 4 * top + 1) * (T / 4)
     verdicts = _sim_stable(ctx, delay=grid)
-    bad = np.nonzero(verdicts == "unstable")[0]
+    bad = np.nonzero(~_stable_of(verdicts))[0]
     if len(bad) == 0:
-        largest_sim = None
+        largest_sim = float(grid[-1])        # the grid's edge: what was tried
     else:
         largest_sim = float(grid[bad[0] - 1]) if bad[0] > 0 else None
     return {"linear_samples": None if first is None or first == 0 else first - 1,
             "linear_s": None if first is None or first == 0 else (first - 1) * T,
             "first_unstable_samples": first,
             "simulated_s": largest_sim, "simulated_grid_step_s": T / 4,
+            "simulated_grid_edge": bool(len(bad) == 0),
             "simulated_grid": [float(v) for v in grid], "simulated_verdicts": [str(v) for v in verdicts],
             "note": "linear: whole samples as z^-k in the sampled loop (searched up to "
                     f"{kmax} samples); simulated: quarter-sample grid, the largest delay below the "
-                    "first unstable one (null when none or at 0)"}
+                    "first one not stable (null at 0; the grid's edge, flagged, when none)"}
 
 
 def answers(prep, summary: dict) -> dict:

@@ -291,9 +291,15 @@ def _interval(iv, edge=None, unit=""):
     if iv is None:
         return "not stable at b_ratio = 1"
     edge = edge or [False, False]
-    lo = "n/a" if iv[0] is None else (f"<= {iv[0]:#.3g} (grid edge)" if edge[0] else f"{iv[0]:.4g}")
-    hi = "n/a" if iv[1] is None else (f">= {iv[1]:#.3g} (grid edge)" if edge[1] else f"{iv[1]:.4g}")
+    lo = "n/a" if iv[0] is None else (f"<= {_edge(iv[0])} (grid edge)" if edge[0] else f"{iv[0]:.4g}")
+    hi = "n/a" if iv[1] is None else (f">= {_edge(iv[1])} (grid edge)" if edge[1] else f"{iv[1]:.4g}")
     return f"[{lo}, {hi}]{unit}"
+
+
+def _edge(v: float) -> str:
+    """A grid's end to three digits (``2.70``, ``0.00100``, ``1000``)."""
+    text = f"{v:#.3g}"
+    return f"{v:g}" if "e" in text else text
 
 
 def answer_lines(result) -> list:

@@ -111,12 +111,12 @@ def sim_outcomes(raw: dict, sa: ScenarioArrays, m: int, *, checks=None, cycle_po
 
     * ``unstable``: diverged, or a growing error (as :mod:`ude_design.sim.metrics`);
     * ``converged``: the last quarter within ``settling_percent`` of the scale;
-    * ``saturated``: an input on a saturation limit for ``saturated_percent`` of the
-      last quarter or more;
     * ``limit_cycle``: where ``cycle_possible`` (a constant reference, a time-invariant
       true plant, no measurement noise), an error that turns at least
       :data:`CYCLE_TURNS` times in the last quarter and keeps :data:`CYCLE_KEEP` of the
-      third quarter's envelope;
+      third quarter's envelope (a relay oscillation on the saturation limits among them);
+    * ``saturated``: otherwise, an input on a saturation limit for ``saturated_percent``
+      of the last quarter or more;
     * ``bounded``: otherwise (a persistent disturbance).
 
     The scale is ``max(travel, |e(0)|, 1e-6 max |r|)`` over the outputs together."""
@@ -136,9 +136,9 @@ def sim_outcomes(raw: dict, sa: ScenarioArrays, m: int, *, checks=None, cycle_po
     with np.errstate(invalid="ignore"):
         unstable = diverged | ((last > 2 * third) & (last > 0.1 * scale))
         converged = ~unstable & (last <= checks.settling_percent / 100 * scale)
-        saturated = ~unstable & ~converged & (100 * sat_share >= checks.saturated_percent)
-        cycle = (~unstable & ~converged & ~saturated & possible & (turns >= CYCLE_TURNS)
+        cycle = (~unstable & ~converged & possible & (turns >= CYCLE_TURNS)
                  & (last >= CYCLE_KEEP * third))
+        saturated = ~unstable & ~converged & ~cycle & (100 * sat_share >= checks.saturated_percent)
     verdict = np.where(unstable, "unstable", np.where(converged, "converged", np.where(
         saturated, "saturated", np.where(cycle, "limit_cycle", "bounded"))))
     with np.errstate(all="ignore"):

@@ -57,18 +57,20 @@ def test_records_hold_both_verdicts_and_no_timings(reference_run):
     r = reference_run
     assert len(r.samples) == 40 and [s["index"] for s in r.samples] == list(range(40))
     keys = {"index", "parameters", "linear_stable", "linear", "sim_verdict",
+            "equilibrium_input", "saturated_percent",
             "max_abs_error_after_transient", "rms_error", "peak_abs_u", "diverged_at_s"}
     for s in r.samples:
         assert set(s) == keys
         assert set(s["parameters"]) == {"b", "delay", "noise"}
         assert s["parameters"]["delay"] in (0.0, 0.002, 0.004, 0.006)
-        assert s["sim_verdict"] in ("converged", "bounded", "unstable")
+        assert s["sim_verdict"] in ("converged", "bounded", "limit_cycle", "unstable")
         assert s["linear_stable"] in (True, False)          # whole-sample delays: judged
+        assert s["equilibrium_input"] is None               # no saturation: not solved
     sm = r.summary
-    k = sum(s["sim_verdict"] != "unstable" for s in r.samples)
+    k = sum(s["sim_verdict"] in ("converged", "bounded") for s in r.samples)
     assert sm["stable"] == k and sm["stable_fraction"] == k / 40
     assert sm["stable_ci95"] == pytest.approx(list(wilson(k, 40)))
-    dis = [s for s in r.samples if s["linear_stable"] != (s["sim_verdict"] != "unstable")]
+    dis = [s for s in r.samples if s["linear_stable"] != (s["sim_verdict"] in ("converged", "bounded"))]
     assert sm["disagreements"]["count"] == len(dis)
     assert sm["worst"]["index"] in range(40)
 

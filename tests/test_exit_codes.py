@@ -123,3 +123,21 @@ def test_target_on_a_fail_design_prints_the_generate_warning(capsys, tmp_path):
     (line,) = [ln for ln in gen_err.splitlines() if "linear verdict is FAIL" in ln]
     _, _, err = _run(capsys, "target", "wing-rock", "--observer-poles=-50,-50", "-q")
     assert line in err.splitlines()
+
+
+@pytest.mark.slow
+def test_compare_and_robustness_write_and_name_a_fail_design(capsys, tmp_path):
+    # the observer structures on x' = x + b u, nominal b = 1, true b = -1: every row's
+    # simulation diverges (the wrong sign of the input gain), so every row is FAIL
+    path = tmp_path / "flip.toml"
+    path.write_text(FIRST_ORDER.replace('x = "-x + u"', 'x = "x + b*u"').replace(
+        "[design]", "[plant.nominal]\nb = 1.0\n[plant.true]\nb = -1.0\n[design]"))
+    code, _, err = _run(capsys, "compare", str(path), "--structures", "iol_ude,iol_tdc",
+                        "--no-target", "-o", str(tmp_path / "c"), "-q")
+    assert code == 0 and (tmp_path / "c" / "compare.json").exists()
+    lines = [ln for ln in err.splitlines() if "FAIL" in ln]
+    assert len(lines) == 1 and lines[0].startswith("warning: the comparison holds a design whose "
+                                                    "verdict is FAIL (iol_ude:")
+    code, _, _ = _run(capsys, "compare", str(path), "--structures", "iol_ude", "--no-target",
+                      "-o", str(tmp_path / "d"), "-q", "--strict")
+    assert code == 1

@@ -428,7 +428,7 @@ def _header(design, graph, precision, f) -> str:
         f"#define {NAME}_CLAMPED      32 /* init_bumpless: u_applied was outside the saturation limits */",
         "",
         f"#define {NAME}_HAS_INIT_BUMPLESS {1 if graph.bumpless is not None else 0}"
-        "  /* init_bumpless is defined (see below) */",
+        "  /* 1: init_bumpless is defined, 0: not (see below) */",
         "",
         f"#ifndef {NAME}_RESTART_AT",
         f"#define {NAME}_RESTART_AT {f['restart_at']}  /* consecutive numeric faults before a restart */",

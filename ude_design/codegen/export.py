@@ -366,7 +366,8 @@ def _header(design, graph, precision, f) -> str:
         f" * {structures.of(design).init_text}",
         " *",
         " * Faults (return codes are bit flags, OR-ed). u is always finite; on any code but OK",
-        " * it is the held control u_last (0 before the first) and d_hat the last good estimate.",
+        " * it is the held control u_last (before the first: 0 after init, u_applied after",
+        " * init_bumpless) and d_hat the last good estimate.",
         " *   ERR_MEAS, ERR_REF: an entry of meas or ref is not finite. The state still",
         " *   advances one sample with the held input, so the estimator keeps time: without",
         f" *   the output-error correction when the measurement is the bad one ({f['meas_fallback']}",
@@ -441,7 +442,7 @@ def _header(design, graph, precision, f) -> str:
     ]
     if f["nstate"]:
         lines.append(f"    {name}_real x[{NAME}_NSTATE];          /* controller state (see above) */")
-    lines.append(f"    {name}_real u_last[{NAME}_NU];         /* last applied control (0 before the first) */")
+    lines.append(f"    {name}_real u_last[{NAME}_NU];         /* last applied control (see Faults) */")
     lines.append(f"    {name}_real d_hat_last[{NAME}_NY];     /* last good estimate of d */")
     if f["uses_meas_last"]:
         lines.append(f"    {name}_real meas_last[{NAME}_NMEAS];   /* last good measurement */")

@@ -141,3 +141,28 @@ def test_compare_and_robustness_write_and_name_a_fail_design(capsys, tmp_path):
     code, _, _ = _run(capsys, "compare", str(path), "--structures", "iol_ude", "--no-target",
                       "-o", str(tmp_path / "d"), "-q", "--strict")
     assert code == 1
+
+
+@pytest.mark.slow
+def test_run_on_the_board_fails_a_step_that_cannot_finish(capsys, tmp_path):
+    # at the lowest clock --clock-hz takes, 1 kHz, a 1 ms sample leaves one cycle: any
+    # step (hundreds of instructions) fails even by the low estimate
+    from ude_design.target.cross import find_toolchain
+    if find_toolchain() is None:
+        pytest.skip("arm-none-eabi-gcc is not installed")
+    import json
+    path = tmp_path / "fo.toml"
+    path.write_text(FIRST_ORDER)
+    code, out, _ = _run(capsys, "run", str(path), "-o", str(tmp_path / "o"), "--clock-hz", "1e3",
+                        "--precision", "float", "-q")
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert code == 1 and summary["verdict"] == "FAIL"
+    (reason,) = [r for r in summary["reasons"] if r.startswith("CPU load")]
+    assert "at 0.001 MHz and T = 0.001 s" in reason and "low cycle estimate" in reason
+    assert summary["notes"] == []
+    # without a target the load is not judged, and a note says so
+    code, _, _ = _run(capsys, "run", str(path), "-o", str(tmp_path / "n"), "--no-target",
+                      "--precision", "double", "-q")
+    summary = json.loads((tmp_path / "n" / "summary.json").read_text())
+    assert code == 0 and summary["verdict"] == "PASS", summary["reasons"]
+    assert summary["notes"] and summary["notes"][0].startswith("CPU load not judged")

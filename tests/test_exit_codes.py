@@ -24,6 +24,7 @@ ude = { tau = 0.05 }
 sample_time = 0.001
 [simulation]
 duration = 2.0
+transient = 1.0
 """
 
 

@@ -261,3 +261,47 @@ def test_bad_time_unit_is_refused():
     doc["plant"]["time_unit"] = "fortnight"
     with pytest.raises(UdeDesignError, match="time_unit"):
         parse_plant_file(doc)
+
+
+def test_mems_verify_ranges_map_with_the_units(mems):
+    # [verify]'s sampling box follows the plant's scales: in um / pC / uA every entry of
+    # this loop (x, its derivatives, the observer's estimates, d_hat, the current i)
+    # is 1e6 times its SI value, so each half-width must be too (with +-1 and +-5 in
+    # plant units, as before, the ratio was 1)
+    from ude_design.verify.host import sampling_ranges
+    r1, r2 = sampling_ranges(mems["si"][0]), sampling_ranges(mems["micro"][0])
+    for kind in ("meas", "state", "ref", "u", "dhat"):
+        a, b = np.array(getattr(r1, kind)), np.array(getattr(r2, kind))
+        assert a.shape == b.shape and a.size, kind
+        assert np.allclose(b, 1e6 * a, rtol=1e-12, atol=0), kind
+    # the measured x: +- its scale, the operating point 0.5 um
+    assert r1.meas[0] == pytest.approx(X0, rel=1e-12)
+    # a half-width given in [verify] is in plant units, for every entry of its kind
+    from ude_design.verify.host import VerifySettings
+    s = VerifySettings.from_table({"u_range": 2e-7, "meas_range": 1e-7}, mems["si"][0].plant)
+    given = sampling_ranges(mems["si"][0], s)
+    assert given.u == (2e-7,) and given.meas == (1e-7,) and given.ref == r1.ref
+
+
+def test_tanks_verify_ranges_map_with_the_time_unit(tanks):
+    # h2 keeps its metres; each derivative per minute is 60x the one per second, the
+    # inflow in m^3/min 60x: ref (h2, h2', h2'') maps by (1, 60, 3600), d_hat by 3600
+    from ude_design.verify.host import sampling_ranges
+    r1, r2 = sampling_ranges(tanks["s"][0]), sampling_ranges(tanks["min"][0])
+    assert np.allclose(r2.ref, np.array(r1.ref) * [1.0, 60.0, 3600.0], rtol=1e-12, atol=0)
+    assert np.allclose(r2.dhat, np.array(r1.dhat) * 3600.0, rtol=1e-12, atol=0)
+    assert np.allclose(r2.u, np.array(r1.u) * 60.0, rtol=1e-12, atol=0)
+    assert np.allclose(r2.meas, r1.meas, rtol=1e-12, atol=0)
+
+
+def test_mems_step_equivalence_passes_in_both_units(mems, tmp_path):
+    # the C against the reference on the box of its own units: the same verdict in SI
+    # (terms of 1e-29) and in um / pC / uA
+    from ude_design.codegen.clib import load_controller
+    from ude_design.codegen.export import generate_library, write_library
+    from ude_design.verify.host import VerifySettings, step_equivalence
+    for u, (d, _st) in mems.items():
+        write_library(generate_library(d, "double"), tmp_path / u)
+        ctl = load_controller(tmp_path / u, cache_dir=tmp_path / "build")
+        r = step_equivalence(d, ctl, VerifySettings.from_table({"samples": 2000}, d.plant))
+        assert r.passed and r.samples == 2000, (u, r)

@@ -415,7 +415,7 @@ def _cmd_verify(args) -> int:
             print(f"  {'step equivalence (' + str(s.samples) + ' samples)':<34} {r.precision:<9} "
                   f"{s.max_rel_err:12.3e} {s.bound:12.1e}  {'pass' if s.passed else 'FAIL'}")
             if c.ran:
-                print(f"  {f'closed loop, {c.duration:g} s, max|du|':<34} {r.precision:<9} "
+                print(f"  {f'closed loop, {c.duration:g} {d.plant.time_unit}, max|du|':<34} {r.precision:<9} "
                       f"{c.max_abs_u_diff:12.3e} {c.bound_abs:12.3e}  "
                       f"{'pass' if c.passed else 'FAIL'}")
                 if c.note:

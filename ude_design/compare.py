@@ -273,7 +273,7 @@ def compare(plant: str, *, rows: Sequence[tuple[str, str]] | None = None,
                 warnings.simplefilter("ignore")
                 res = sims[key].run(sc)
             results.append(res)
-            metrics.append(case_metrics(res, sc.name, pf.plant.name))
+            metrics.append(case_metrics(res, sc.name, pf.plant.name, time_unit=pf.plant.time_unit))
         size = insns = None
         if target:
             with tempfile.TemporaryDirectory(prefix="ude_compare_") as tmp:

@@ -15,6 +15,11 @@ installed) -> simulate the plant file's ``[simulation]`` -> report. ``DIR``
     report.md, *.png        the report with figures and tables (the case, the pole maps,
                             the loop at each input: docs/figures.md)
 
+Each stage prints a line when it starts (what it times) and one with its time when
+it ends (:class:`_Stages`); a stage above :data:`SLOW_STAGE` seconds also names the
+samples it ran and the key that shortens it. The figures are a stage of their own.
+The times are in ``summary.json``'s ``timings`` (seconds, wall clock).
+
 One verdict per run (:mod:`ude_design.verdict`); ``ude-design run`` exits 1 on FAIL.
 With both precisions (the default) the verdict also judges whether float is enough
 for the design; a target without a single-precision FPU, or with a double one, asks
@@ -32,6 +37,7 @@ from __future__ import annotations
 import json
 import time
 import warnings
+from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 
@@ -57,6 +63,32 @@ __all__ = ["run_main"]
 
 
 PRECISIONS = {"both": ("double", "float"), "double": ("double",), "float": ("float",)}
+#: A stage longer than this (seconds) also prints its samples and the key that shortens it.
+SLOW_STAGE = 10.0
+
+
+class _Stages:
+    """The stage lines of a run: ``[  t s] <what the stage times>`` as a stage starts,
+    ``        <what>: <its time> s`` as it ends, and the times in ``timings``."""
+
+    def __init__(self, progress, t_start: float, timings: dict) -> None:
+        self.progress, self.t_start, self.timings = progress, t_start, timings
+
+    @contextmanager
+    def __call__(self, key: str, label: str):
+        """Time one stage; the body may set ``info["samples"]`` and ``info["shorten"]``
+        (what it ran, the key that shortens it) for a slow stage's line."""
+        t0 = time.perf_counter()
+        self.progress(f"[{t0 - self.t_start:5.1f} s] {label}")
+        info: dict = {}
+        yield info
+        dt = time.perf_counter() - t0
+        self.timings[key] = self.timings.get(key, 0.0) + dt
+        line = f"{'':9}{label}: {dt:.1f} s"
+        if dt > SLOW_STAGE and info.get("samples"):
+            line += f" ({info['samples']}; shorten with {info['shorten']})" if info.get("shorten") \
+                else f" ({info['samples']})"
+        self.progress(line)
 
 
 def run_main(plant: str, out_dir=None, *, progress=print, duration: float | None = None,
@@ -82,19 +114,15 @@ def run_main(plant: str, out_dir=None, *, progress=print, duration: float | None
         settings = replace(settings, samples=verify_samples)
     final = Path(out_dir) if out_dir else Path("out") / name
     check_output_target(final, verb="run", name=name, force=force)
-    timings = {}
-
-    def stage(label):
-        progress(f"[{time.perf_counter() - t_start:5.1f} s] {label}")
-
-    stage(f"analyse {name}")
-    t0 = time.perf_counter()
-    d = design_of(pf, **overrides)
-    stage("design and stability analysis")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        st = analyze_stability(d)
-    timings["analyse_design_stability"] = time.perf_counter() - t0
+    timings: dict = {}
+    stage = _Stages(progress, t_start, timings)
+    with stage("analyse_design", f"analyse {name} and design its controller"):
+        d = design_of(pf, **overrides)
+    with stage("stability", "stability analysis (continuous and sampled sets, margins, "
+               "largest stable sample times)"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            st = analyze_stability(d)
     with output_folder(final, verb="run", name=name, force=force) as out:
         summary = _run_stages(pf, d, st, scenario, settings, out, final, target, progress, stage,
                               timings, t_start, PRECISIONS[precision])
@@ -107,47 +135,57 @@ def _run_stages(pf, d, st, scenario, settings, out, final, target, progress, sta
     an = d.analysis
     (out / "design.json").write_text(json.dumps(design_dict(d, st), indent=2, allow_nan=False) + "\n")
 
-    stage(f"generate C ({', '.join(precisions)})")
-    t0 = time.perf_counter()
-    libs = {}
-    for prec in precisions:
-        lib_dir = out / "c" / prec
-        write_library(generate_library(d, prec), lib_dir)
-        libs[prec] = lib_dir
-    timings["generate"] = time.perf_counter() - t0
+    tu = pf.plant.time_unit
+    T = d.sample_time
+    with stage("generate", f"generate the C ({', '.join(precisions)})"):
+        libs = {}
+        for prec in precisions:
+            lib_dir = out / "c" / prec
+            write_library(generate_library(d, prec), lib_dir)
+            libs[prec] = lib_dir
 
-    stage("compile and verify on the host")
-    t0 = time.perf_counter()
-    host = {}
-    for prec, lib_dir in libs.items():
-        host[prec] = verify_library(d, load_controller(lib_dir), settings, stable=st.stable["discrete"],
-                                    scenario=scenario)
-    timings["verify_host"] = time.perf_counter() - t0
+    n_loop = (settings.closed_loop_samples if settings.duration is None
+              else int(round(settings.duration / T)))
+    with stage("verify_host", "compile and verify on the host (step equivalence "
+               f"{settings.samples} samples, closed loop {n_loop} samples"
+               + (", float replay" if "float" in precisions else "") + f", per precision)") as info:
+        host = {}
+        for prec, lib_dir in libs.items():
+            host[prec] = verify_library(d, load_controller(lib_dir), settings,
+                                        stable=st.stable["discrete"], scenario=scenario)
+        info["samples"] = (f"{len(libs)} x ({settings.samples} step-equivalence + {n_loop} "
+                           "closed-loop samples)")
+        info["shorten"] = ("[verify].samples, [verify].closed_loop_samples"
+                           + (" (or [verify].duration)" if settings.duration is not None else ""))
 
     target_result = None
     tc = find_toolchain()
     if target and tc is not None:
-        stage("verify on the emulated Cortex-M4F (QEMU mps2-an386)")
-        t0 = time.perf_counter()
         from .verify.pil import pil_verify, timing_figures
         pil_prec = "float" if "float" in libs else "double"
-        target_result = pil_verify(d, scenario, precision=pil_prec, lib_dir=libs[pil_prec])
-        timings["verify_target"] = time.perf_counter() - t0
+        with stage("verify_target", f"verify the {pil_prec} library on the emulated Cortex-M4F "
+                   "(QEMU mps2-an386: build, replay, compare)") as info:
+            target_result = pil_verify(d, scenario, precision=pil_prec, lib_dir=libs[pil_prec])
+            info["samples"] = f"{target_result.samples} replayed samples"
+            info["shorten"] = "[simulation].duration or --duration (or --no-target)"
         target_note = (f"PIL on mps2-an386: {target_result.summary()}"
                        f"; {timing_figures(target_result)[1]}")
     elif not target:
         target_note = "emulated-board verification not requested (--no-target)"
     else:
         target_note = "emulated-board verification skipped: " + install_hint()
-    stage("simulate with the generated C in the loop")
-    t0 = time.perf_counter()
     sim_prec = "double" if "double" in libs else "float"
-    res = simulate(d, scenario, precision=sim_prec, lib_dir=libs[sim_prec])
-    met = case_metrics(res, "main", name, output_units=_output_units(pf.plant))
+    n_sim = int(round(scenario.duration / T))
+    with stage("simulate", f"simulate {scenario.duration:g} {tu} ({n_sim} samples) with the "
+               f"generated {sim_prec} C in the loop") as info:
+        res = simulate(d, scenario, precision=sim_prec, lib_dir=libs[sim_prec])
+        met = case_metrics(res, "main", name, output_units=_output_units(pf.plant), time_unit=tu)
+        info["samples"] = f"{n_sim} samples"
+        info["shorten"] = "[simulation].duration or --duration"
     fig = out / f"{name}_main.png"
-    case_figure(d, res, fig, f"{name}: {scenario.title} ({d.structure})")
-    timings["simulate"] = time.perf_counter() - t0
-    design_figs = design_figures(d, st, out, stem=name)
+    with stage("figures", "draw the figures (the case, the pole maps, the loop at each input)"):
+        case_figure(d, res, fig, f"{name}: {scenario.title} ({d.structure})")
+        design_figs = design_figures(d, st, out, stem=name)
     (out / "metrics.json").write_text(json.dumps([met], indent=2, allow_nan=False) + "\n")
 
     verification = {
@@ -167,12 +205,12 @@ def _run_stages(pf, d, st, scenario, settings, out, final, target, progress, sta
                                                and target_result.trajectory_diverged),
                           cases=[(scenario, met, res)], float_ok=float_ok, float_reason=float_reason)
 
-    stage("write the report")
-    o = CaseOutcome(name, scenario, "{}", met, fig.name)
-    g = d.gains_dict()
-    (out / "report.md").write_text(_report_md(pf, d, st, o, host, target_result, target_note,
-                                              scenario, verdict, fig.name,
-                                              [p.name for p in design_figs]))
+    with stage("report", "write report.md"):
+        o = CaseOutcome(name, scenario, "{}", met, fig.name)
+        g = d.gains_dict()
+        (out / "report.md").write_text(_report_md(pf, d, st, o, host, target_result, target_note,
+                                                  scenario, verdict, fig.name,
+                                                  [p.name for p in design_figs]))
 
     total = time.perf_counter() - t_start
     summary = {
@@ -192,7 +230,7 @@ def _run_stages(pf, d, st, scenario, settings, out, final, target, progress, sta
     progress(f"{name}: {d.structure}, relative degree {list(an.relative_degree)}")
     progress(f"  gains: m = {g['m']}, L = {g['L']}, tau = {g['tau']}, b0 = {g['b0']}")
     width = max(len(v) for v in SET_LABELS.values())
-    progress("  eigenvalues (rad/s; sampled sets in the z-plane):")
+    progress(f"  eigenvalues (rad/{tu}; sampled sets in the z-plane):")
     for key, label in SET_LABELS.items():
         extra = " (z)" if key.startswith("discrete") else ""
         if st.stable[key] is None:
@@ -210,7 +248,7 @@ def _run_stages(pf, d, st, scenario, settings, out, final, target, progress, sta
     names = pf.plant.output_names
     refs = (scenario.references[0].text if len(names) == 1 else
             ", ".join(f"{o} = {r.text}" for o, r in zip(names, scenario.references)))
-    progress(f"  simulation ({scenario.duration:g} s, {refs}): max|e| after "
+    progress(f"  simulation ({scenario.duration:g} {tu}, {refs}): max|e| after "
              f"transient {g4(m_['max_abs_error_after_transient'])} ({met['window']}), RMS e "
              f"{g4(m_['rms_error'])}, peak |u| {g4(m_['peak_abs_u'])}, RMS(d - d_hat) "
              f"{g4(m_['rms_d_error'])}: {m_['verdict']}")
@@ -228,6 +266,7 @@ def _report_md(pf, d, st, o, host, target_result, target_note, scenario, verdict
     name = d.name
     an = d.analysis
     g = d.gains_dict()
+    tu = d.plant.time_unit
     lines = [f"# {name}: {d.structure}", "", pf.description, "",
              f"**Verdict: {verdict.verdict}**", ""]
     lines += [f"- {r}" for r in verdict.reasons]
@@ -236,9 +275,9 @@ def _report_md(pf, d, st, o, host, target_result, target_note, scenario, verdict
               f"- outer gains m = {g['m']}; "
               + (f"observer gains L = {g['L']}; tau = {g['tau']}" if (g["L"] or g["tau"]) else
                  f"estimator: {structures.of(d).summary}"),
-              f"- sample time {d.sample_time:g} s, {d.discretization}; recommended "
-              + (f"{st.recommended_sample_time:g} s" if st.recommended_sample_time else "none found")
-              + "; largest stable (nominal plant): " + max_stable_text(st.max_stable_sample_time),
+              f"- sample time {d.sample_time:g} {tu}, {d.discretization}; recommended "
+              + (f"{st.recommended_sample_time:g} {tu}" if st.recommended_sample_time else "none found")
+              + "; largest stable (nominal plant): " + max_stable_text(st.max_stable_sample_time, tu),
               "- margins at the plant input (nominal plant): "
               + ", ".join(f"{k} {v:.4g}" if v is not None else f"{k} inf" for k, v in st.margins.items()),
               "", "## Eigenvalues", "", *eigen_table({"{}": (d, st)}, [o]), "",
@@ -250,7 +289,7 @@ def _report_md(pf, d, st, o, host, target_result, target_note, scenario, verdict
                      f"| {r.step.bound:g} | {'pass' if r.step.passed else 'FAIL'} |")
         c = r.closed_loop
         if c.ran:
-            lines.append(f"| closed loop {c.duration:g} s, max abs du | {prec} | {c.max_abs_u_diff:.3g} | "
+            lines.append(f"| closed loop {c.duration:g} {tu}, max abs du | {prec} | {c.max_abs_u_diff:.3g} | "
                          f"{c.bound_abs:.3g} | {'pass' if c.passed else 'FAIL'} |")
     if target_result is not None:
         lines.append(f"| PIL replay on mps2-an386 ({target_result.samples} samples), max abs du | "

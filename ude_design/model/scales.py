@@ -9,16 +9,25 @@ from :func:`state_scales`:
 1. the plant's ``[plant.scales]`` entry for the state, when given;
 2. else ``|x0_i|``, the operating point's entry, when it is not zero;
 3. else a scale carried over from the others through the plant's Jacobian at the
-   operating point: LAPACK's balancing (:func:`scipy.linalg.matrix_balance`) finds
-   the diagonal change of units ``x = D x_tilde`` under which ``D^-1 A D`` has rows
-   and columns of equal size; the states of known scale fix the common factor (the
-   geometric mean of their ratios), and the others follow. A MEMS actuator at rest
-   (``v0 = 0``) gets a velocity scale of ``x0 sqrt(k/m)``, within a power of 2;
+   operating point: with the states of known scale made dimensionless, Osborne's
+   balancing over the others finds the diagonal change of units ``x = D x_tilde``
+   under which ``D^-1 A D`` has off-diagonal rows and columns of equal 2-norm
+   (:func:`_balance_free`; unique, so the scales map exactly with the units). A
+   MEMS actuator at rest (``v0 = 0``) gets a velocity scale near ``x0 sqrt(k/m)``;
 4. else (no state of known scale, or a state the Jacobian does not couple) 1.
 
 :func:`input_scales` does the same for the inputs: the ``[plant.scales]`` entry,
 else ``|u0_j|``, else the input that moves the states it drives by their scale
 over the plant's time scale (``|x_i| / (T_plant |g_ij|)``), else 1.
+
+:func:`output_scales` gives each output ``y_i`` and its derivatives up to
+``y_i^(lambda_i)`` a scale (the ``[verify]`` sampling box and the reference's range):
+the output's ``[plant.scales]`` entry or ``|y_i(x0)|`` for ``y_i``, else (and for the
+derivatives) the state and input scales carried through the linearisation's absolute
+values, ``(|C| |A|^k x_s)_i`` and, for ``k = lambda_i``, ``+ (|C| |A|^(lambda-1) |B| u_s)_i``;
+a change of units ``x = D x'`` maps ``|A|`` to ``D^-1 |A| D``, so these scales map
+with the units. A derivative the linearisation does not reach gets the one below it
+times the plant's rate, else 1.
 """
 
 from __future__ import annotations
@@ -27,7 +36,7 @@ import math
 
 import numpy as np
 
-__all__ = ["state_scales", "input_scales", "plant_rate"]
+__all__ = ["state_scales", "input_scales", "plant_rate", "output_scales"]
 
 
 def _jacobians(plant):
@@ -56,21 +65,48 @@ def _given_or_operating(plant, symbols, point) -> np.ndarray:
     return out
 
 
+def _balance_free(A: np.ndarray, free: np.ndarray, sweeps: int = 500) -> np.ndarray:
+    """Osborne's balancing over the ``free`` indices only: the positive ``d`` (1 on the
+    fixed indices) minimising ``sum_(i != j) (A_ij d_j / d_i)^2``, i.e. under which each
+    free state's off-diagonal row and column of ``D^-1 A D`` have equal 2-norms.
+
+    The sum is strictly convex in ``log d`` along every coupled free state, so the
+    minimiser is unique: a change of units of a free state divides its ``d`` by the
+    same factor, exactly (LAPACK's balancing rounds ``d`` to powers of 2). A free
+    state with an empty off-diagonal row or column keeps NaN."""
+    M = np.abs(np.array(A, float))
+    np.fill_diagonal(M, 0.0)
+    d = np.ones(len(M))
+    idx = np.flatnonzero(free)
+    usable = [i for i in idx if M[:, i].any() and M[i, :].any()]
+    for _ in range(sweeps):
+        worst = 0.0
+        for i in usable:
+            c, r = np.linalg.norm(M[:, i]), np.linalg.norm(M[i, :])
+            f = math.sqrt(r / c)
+            M[:, i] *= f
+            M[i, :] /= f
+            d[i] *= f
+            worst = max(worst, abs(math.log(f)))
+        if worst <= 1e-15:
+            break
+    out = np.full(len(M), np.nan)
+    out[usable] = d[usable]
+    return out
+
+
 def state_scales(plant) -> np.ndarray:
     """One positive typical magnitude per state (module docstring)."""
-    import scipy.linalg
     n = plant.n
     out = _given_or_operating(plant, plant.states, plant.operating_point)
     missing = np.isnan(out)
     if missing.any():
         A, _ = _jacobians(plant)
         if A is not None and n and (~missing).any():
-            _, (d, _perm) = scipy.linalg.matrix_balance(A, permute=False, separate=True)
-            coupled = (np.abs(A).sum(axis=0) + np.abs(A).sum(axis=1) - 2 * np.abs(np.diag(A))) > 0
-            known = ~missing
-            factor = math.exp(float(np.mean(np.log(out[known] / d[known]))))
-            fill = missing & coupled
-            out[fill] = factor * d[fill]
+            known = np.where(missing, 1.0, out)
+            d = _balance_free(A / known[:, None] * known[None, :], missing)
+            fill = missing & np.isfinite(d)
+            out[fill] = d[fill]
         out[np.isnan(out)] = 1.0
     return out
 
@@ -101,3 +137,54 @@ def input_scales(plant) -> np.ndarray:
                     out[j] = float(np.min(xs[hit] * rate / col[hit]))
         out[np.isnan(out)] = 1.0
     return out
+
+
+def output_scales(plant, relative_degree, linearization) -> tuple:
+    """Per output ``i``, the scales of ``y_i, y_i', ..., y_i^(lambda_i)`` (module docstring).
+
+    Parameters
+    ----------
+    plant : Plant
+    relative_degree : tuple of int
+    linearization : Linearization
+        ``A``, ``B``, ``C`` at the operating point (the analysis's).
+
+    Returns
+    -------
+    tuple of tuple of float
+    """
+    import sympy as sp
+    xs, us = state_scales(plant), input_scales(plant)
+    A = np.abs(np.asarray(linearization.A, float)).reshape(plant.n, plant.n)
+    B = np.abs(np.asarray(linearization.B, float)).reshape(plant.n, plant.m)
+    C = np.abs(np.asarray(linearization.C, float)).reshape(len(relative_degree), plant.n)
+    ok = bool(np.all(np.isfinite(A)) and np.all(np.isfinite(B)) and np.all(np.isfinite(C)))
+    given = dict(plant.scales)
+    subs = dict(zip(plant.states, plant.operating_point))
+    rate = plant_rate(plant) or 1.0
+    out = []
+    for i, lam in enumerate(relative_degree):
+        name = str(plant.output_names[i])
+        try:
+            y0 = abs(float(sp.sympify(plant.outputs[i]).xreplace(subs).xreplace(dict(plant.nominal))))
+        except (TypeError, ValueError):
+            y0 = 0.0
+        chain = []
+        row = C[i] if ok else np.zeros(plant.n)
+        for k in range(lam + 1):
+            v = float(row @ xs)
+            if k == lam and k > 0 and ok:
+                prev = C[i] @ np.linalg.matrix_power(A, k - 1)
+                v += float(prev @ B @ us)
+            if k == 0:
+                if name in given:
+                    v = float(given[name])
+                elif y0 > 0 and math.isfinite(y0):
+                    v = y0
+            if not (v > 0 and math.isfinite(v)):
+                v = chain[-1] * rate if chain else 1.0
+            chain.append(v)
+            if ok:
+                row = row @ A
+        out.append(tuple(chain))
+    return tuple(out)

@@ -150,9 +150,11 @@ def run_cases(pf, cases, out_dir: Path, *, designs: dict | None = None, progress
         key = _key(sc.overrides)
         d, _ = designs[key]
         if progress:
-            progress(f"  simulating {pf.plant.name}/{sc.name} ({d.structure}, {sc.duration:g} s)")
+            progress(f"  simulating {pf.plant.name}/{sc.name} ({d.structure}, {sc.duration:g} "
+                     f"{pf.plant.time_unit})")
         res = simulate(d, sc, precision=precision)
-        met = case_metrics(res, sc.name, pf.plant.name, output_units=_output_units(pf.plant))
+        met = case_metrics(res, sc.name, pf.plant.name, output_units=_output_units(pf.plant),
+                           time_unit=pf.plant.time_unit)
         fig = Path(out_dir) / f"{pf.plant.name}_{sc.name}.{fmt}"
         case_figure(d, res, fig, f"{pf.plant.name}: {sc.title}")
         out.append(CaseOutcome(pf.plant.name, sc, key, met, fig.name, res, output_units(d.plant)))
@@ -221,8 +223,8 @@ def eigen_table(designs: dict, outcomes) -> list[str]:
         lines += ["| set | eigenvalues | stable |", "|---|---|---|"]
         for k in _set_keys(st):
             style = set_style(k, st)
-            where = (f" (z-plane, T = {d.sample_time:g} s, {d.discretization})"
-                     if style.plane == "z" else " (rad/s)")
+            where = (f" (z-plane, T = {d.sample_time:g} {d.plant.time_unit}, {d.discretization})"
+                     if style.plane == "z" else f" (rad/{d.plant.time_unit})")
             vals = getattr(st, k, None)
             if vals is None:          # a set this structure does not define
                 lines.append(f"| {set_label(k, st, d)}{where} | not defined | — |")
@@ -243,7 +245,7 @@ def margins_table(designs: dict, outcomes) -> list[str]:
     for key, (d, st) in designs.items():
         m = st.margins
         delay = m.get("delay_s")
-        dm = "inf" if delay is None else f"{delay:.3g} s ({delay / d.sample_time:.3g} T)"
+        dm = "inf" if delay is None else f"{delay:.3g} {d.plant.time_unit} ({delay / d.sample_time:.3g} T)"
         failed = [c["message"] for c in (getattr(st, "checks", None) or ()) if not c["passed"]]
         if not st.stable.get("implemented_nominal_plant", True):
             failed = ["the nominal-plant loop is unstable: no margin applies"]

@@ -226,7 +226,7 @@ def loop_margins(L, name: str, w: np.ndarray) -> LoopMargins:
 
 
 def margin_lines(mg: LoopMargins, sample_time: float, N: int | None = None,
-                 P: int | None = None) -> list:
+                 P: int | None = None, time_unit: str = "s") -> list:
     """The margins in words, as printed under the loop figure.
 
     Parameters
@@ -242,22 +242,22 @@ def margin_lines(mg: LoopMargins, sample_time: float, N: int | None = None,
     list of str
     """
     if mg.gain_margins:
-        parts = [f"{g:+.3g} dB ({'rise' if g > 0 else 'fall'}) at {wc:.3g} rad/s"
+        parts = [f"{g:+.3g} dB ({'rise' if g > 0 else 'fall'}) at {wc:.3g} rad/{time_unit}"
                  for g, wc in sorted(mg.gain_margins, key=lambda g: abs(g[0]))]
         gm = ("gain margin " if len(parts) == 1 else "gain margins ") + ", ".join(parts)
     else:
         gm = "gain margin inf (no phase crossover)"
     if mg.phase_margins:
-        parts = [f"{p:.3g} deg at {wc:.3g} rad/s"
+        parts = [f"{p:.3g} deg at {wc:.3g} rad/{time_unit}"
                  for p, wc in sorted(mg.phase_margins, key=lambda p: abs(p[0]))]
         pm = ("phase margin " if len(parts) == 1 else "phase margins ") + ", ".join(parts)
     else:
         pm = "phase margin inf (no gain crossover)"
     dm = ("delay margin inf" if mg.delay_margin is None else
-          f"delay margin {mg.delay_margin:.3g} s ({mg.delay_margin / sample_time:.3g} samples)")
+          f"delay margin {mg.delay_margin:.3g} {time_unit} ({mg.delay_margin / sample_time:.3g} samples)")
     ms, wms = mg.peak_sensitivity
-    where = (f"at low frequency (flat below {wms:.3g} rad/s)" if wms <= mg.band[0] * (1 + 1e-9)
-             else f"at {wms:.3g} rad/s")
+    where = (f"at low frequency (flat below {wms:.3g} rad/{time_unit})" if wms <= mg.band[0] * (1 + 1e-9)
+             else f"at {wms:.3g} rad/{time_unit}")
     lines = [gm, f"{pm}; {dm}", f"peak |S| {ms:.3g} ({20 * math.log10(ms):.3g} dB) {where}"]
     if N is not None and P is not None:
         lines.append(f"Nyquist: {N} clockwise encirclements of -1, {P} open-loop unstable poles: "
@@ -382,7 +382,7 @@ def draw_loop(design, stability, j: int):
         fig.suptitle(f"{design.name} ({design.structure}): "
                      + ("sampled loop" if L.isdtime() else "loop")
                      + f" broken at input {with_unit(u, plant.unit(u))}")
-        lines = margin_lines(mg, T, N, P)
+        lines = margin_lines(mg, T, N, P, time_unit=design.plant.time_unit)
         fig.text(0.02, 0.01, "\n".join(lines), ha="left", va="bottom", fontsize=8)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)

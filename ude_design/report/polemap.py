@@ -364,6 +364,7 @@ def draw_z_plane(design, stability):
     matplotlib.figure.Figure
     """
     T = design.sample_time
+    tu = design.plant.time_unit
     method = design.discretization
     zeta = min_damping(stability, design)
     sets = eigenvalue_sets(stability, "z", design)
@@ -376,7 +377,7 @@ def draw_z_plane(design, stability):
         for style, label, vals, stable in sets:
             _scatter(a, style, vals, f"{label}" + ("" if stable else " (unstable)"))
         _zoom_box(a, [z for _, _, vals, _ in sets for z in vals])
-        a.set_title(f"at the design's T = {T:g} s ({method})")
+        a.set_title(f"at the design's T = {T:g} {tu} ({method})")
         _unit_circle(b, False)
         if T_max > 0:
             Ts, Z = sample_time_paths(stability, method, min(T, T_max), max(T, T_max),
@@ -386,18 +387,18 @@ def draw_z_plane(design, stability):
                        label="path as T grows" if j == 0 else None)
             end = Z[-1] if T_max >= T else Z[0]
             b.scatter(end.real, end.imag, marker="x", s=42, c="C1", zorder=4, linewidths=1.3,
-                      label=f"largest stable T = {T_max:.4g} s")
+                      label=f"largest stable T = {T_max:.4g} {tu}")
             first = int(np.argmax(np.abs(end)))
             zf = end[first]
             b.scatter([zf.real], [zf.imag], marker="o", s=130, facecolors="none", edgecolors="red",
                       linewidths=1.4, zorder=5, label="leaves the unit circle first")
             z0 = Z[0, first] if T_max >= T else Z[-1, first]
             s0 = np.log(z0) / T
-            b.annotate(f"s = {s0.real:.3g}{s0.imag:+.3g}j rad/s\nat T = {T:g} s",
+            b.annotate(f"s = {s0.real:.3g}{s0.imag:+.3g}j rad/{tu}\nat T = {T:g} {tu}",
                        xy=(zf.real, zf.imag), xytext=(0.03, 0.04), textcoords="axes fraction",
                        fontsize=7.5, color="red",
                        arrowprops=dict(arrowstyle="->", color="red", lw=0.7, shrinkB=6))
-            b.set_title(f"as T grows to {T_max:.4g} s ({method})")
+            b.set_title(f"as T grows to {T_max:.4g} {tu} ({method})")
         else:
             b.text(0.5, 0.5, "the continuous nominal-plant loop\nis unstable: no sample time is stable",
                    ha="center", va="center", transform=b.transAxes,

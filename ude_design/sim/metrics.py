@@ -28,9 +28,11 @@ from ..design import structures
 __all__ = ["case_metrics"]
 
 
-def case_metrics(res, case_name: str, plant_name: str, *, output_units=None) -> dict:
+def case_metrics(res, case_name: str, plant_name: str, *, output_units=None,
+                 time_unit: str = "s") -> dict:
     """The metrics of one simulated case (module docstring); ``output_units`` are recorded
-    so that tables convert to degrees only what is in radians."""
+    so that tables convert to degrees only what is in radians; ``time_unit`` (the
+    plant's ``[plant].time_unit``) labels the window."""
     n = res.completed
     t = res.t[:n]
     m = res.y.shape[1]
@@ -73,8 +75,8 @@ def case_metrics(res, case_name: str, plant_name: str, *, output_units=None) -> 
         "max_abs_error_after_transient": fin(np.max(np.abs(e[after]))) if np.any(after) else None,
         "error_scale": scale,
         "transient_window_s": [sc.transient, sc.duration],
-        "window": (f"t >= {sc.transient:g} s after the start and after each reference step"
-                   if jumps else f"t >= {sc.transient:g} s"),
+        "window": (f"t >= {sc.transient:g} {time_unit} after the start and after each reference step"
+                   if jumps else f"t >= {sc.transient:g} {time_unit}"),
         "rms_error": fin(np.sqrt(np.mean(e ** 2))) if n else None,
         "peak_abs_u": fin(np.max(np.abs(res.u[:n]))) if n else None,
         "rms_d_error": rms_d,

@@ -6,9 +6,9 @@
    ``u``, ``d_hat`` and the next state, from ``output``, ``update`` and ``step``)
    the error is ``|c - r| / (|r| + S_j)``, ``S_j = max |r_j|`` over the samples,
    with an absolute floor: ``S_j`` is at least the ``[verify]`` sampling
-   half-width of that kind of entry (``u_range`` for ``u``, ``dhat_range`` for
-   ``d_hat``, ``state_range`` or ``dhat_range`` for a next state), the scale the
-   samples are drawn at, in the entry's own units.
+   half-width of that entry (:func:`sampling_ranges`: ``u`` for ``u``, ``dhat`` for
+   ``d_hat``, ``state`` for a next state), the scale the samples are drawn at, in
+   the entry's own units.
    Bounds: 1e-12 (double), 1e-5 (float; the inputs are rounded to float first).
 2. Closed loop (software in the loop): the C controller driving the true plant,
    RK4 with the control held, against the same loop with the reference
@@ -33,16 +33,20 @@
    checks that the board computes what this host float library computes on the
    same samples. :func:`float_adequacy` is this check as a yes/no with a reason.
 
-The ``[verify]`` table of a plant file sets the sampling box (defaults)::
+The ``[verify]`` table of a plant file sets the sampling box. Each half-width,
+when not given, follows the plant's scales (:func:`sampling_ranges`:
+:data:`RANGE_FACTORS` times the scale of each entry, from
+:mod:`ude_design.model.scales`), so the box maps with the plant's units; a
+half-width given is in plant units, the same for every entry of its kind::
 
     [verify]
     samples = 10000      # random samples
     seed = 1
-    meas_range = 1.0     # meas = operating point +- meas_range (plant units)
-    state_range = 1.0    # controller states (estimates of y and its derivatives)
-    dhat_range = 10.0    # controller states that hold d_hat
-    ref_range = 1.0      # reference entries
-    u_range = 5.0        # u_applied for update
+    # meas_range = 1.0   # meas = operating point +- meas_range (default: 1 x each entry's scale)
+    # state_range = 1.0  # controller states estimating y and its derivatives (1 x their scale)
+    # dhat_range = 10.0  # controller states that hold d_hat (10 x the scale of y^(lambda))
+    # ref_range = 1.0    # reference entries (1 x the scale of y, y', ..., y^(lambda))
+    # u_range = 5.0      # u_applied for update (5 x each input's scale)
     closed_loop_samples = 5000   # closed loop: this many samples (duration = samples x T)
     # duration = 2.0     # closed loop (s); when given, it replaces closed_loop_samples
     substeps = 4         # RK4 steps per sample
@@ -72,11 +76,16 @@ if TYPE_CHECKING:
 
 __all__ = ["VerifySettings", "StepResult", "ClosedLoopResult", "FloatReplay", "VerificationReport",
            "step_equivalence", "closed_loop", "float_replay", "float_adequacy", "verify_library",
+           "SamplingRanges", "sampling_ranges", "RANGE_FACTORS",
            "STEP_BOUND", "LOOP_BOUND", "REPLAY_MARGIN"]
 
 STEP_BOUND = {"double": 1e-12, "float": 1e-5}
-#: A state beyond this magnitude counts as a diverged closed loop (as in the simulation).
+#: A state beyond this many times its scale (and its operating value) counts as a
+#: diverged closed loop.
 _BLOWUP = 1e6
+#: Default half-widths of the sampling box, in multiples of each entry's scale
+#: (:func:`sampling_ranges`).
+RANGE_FACTORS = {"meas": 1.0, "state": 1.0, "dhat": 10.0, "ref": 1.0, "u": 5.0}
 LOOP_BOUND = {"double": 1e-9, "float": 1e-3}
 #: The host float replay passes within this multiple of the PIL bounds.
 REPLAY_MARGIN = 1.0
@@ -88,11 +97,11 @@ _KEYS = {"samples", "seed", "meas_range", "state_range", "dhat_range", "ref_rang
 class VerifySettings:
     samples: int = 10000
     seed: int = 1
-    meas_range: float = 1.0
-    state_range: float = 1.0
-    dhat_range: float = 10.0
-    ref_range: float = 1.0
-    u_range: float = 5.0
+    meas_range: float | None = None      # None: from the plant's scales (sampling_ranges)
+    state_range: float | None = None
+    dhat_range: float | None = None
+    ref_range: float | None = None
+    u_range: float | None = None
     duration: float | None = None
     substeps: int = 4
     closed_loop_samples: int = 5000
@@ -317,15 +326,108 @@ class VerificationReport:
         }
 
 
-def _state_widths(design, settings: VerifySettings) -> np.ndarray:
-    """The sampling half-width of each controller state (``state_range`` or ``dhat_range``)."""
+@dataclass(frozen=True)
+class SamplingRanges:
+    """The half-widths of the step-equivalence sampling box, one per entry, in the
+    entry's own units: ``meas``, ``state`` (controller states), ``ref``, ``u`` (the
+    applied input of ``update``) and ``dhat`` (per output)."""
+
+    meas: tuple
+    state: tuple
+    ref: tuple
+    u: tuple
+    dhat: tuple
+
+
+def _d_output(c, j: int) -> int | None:
+    """The output whose ``d_hat`` the controller state ``j`` feeds (None: none)."""
+    from ..model.program import Program
+    exprs = Program(c.base.assignments, tuple(c.d_hat)).pruned().inline()
+    for i, e in enumerate(exprs):
+        if c.s[j] in getattr(e, "free_symbols", ()):
+            return i
+    return None
+
+
+def sampling_ranges(design, settings: VerifySettings | None = None) -> SamplingRanges:
+    """Per entry, the sampling half-width: the ``[verify]`` value when given (plant
+    units, every entry of its kind), else :data:`RANGE_FACTORS` times the entry's scale.
+
+    The scales (:mod:`ude_design.model.scales`): a measured state's
+    :func:`~ude_design.model.scales.state_scales`; a measured output or output
+    derivative, a reference entry ``y_i^(k)`` and a controller state estimating it,
+    :func:`~ude_design.model.scales.output_scales`; ``d_hat_i`` and a controller state
+    holding it, the scale of ``y_i^(lambda_i)``; an input,
+    :func:`~ude_design.model.scales.input_scales`. Any other controller state (a UDE
+    integrator) takes the scale its initial value has as a function of ``meas``
+    (the Jacobian's absolute values times the measurement scales).
+    """
+    import sympy as sp
+
+    from ..design import structures
+    from ..model.scales import input_scales, output_scales, state_scales
+    settings = settings or VerifySettings()
+    an = design.analysis
+    plant = design.plant
     c = design.controller
+    lams = an.relative_degree
+    chains = output_scales(plant, lams, an.linearization)
+    st = structures.of(design)
+    if st.measures == "states":
+        meas = [float(v) for v in state_scales(plant)]
+    elif st.measures == "output_derivatives":
+        meas = [chains[i][k] for i, lam in enumerate(lams) for k in range(lam)]
+    else:
+        meas = [chains[i][0] for i in range(len(lams))]
+    ref = [v for ch in chains for v in ch]
+    dsc = [ch[-1] for ch in chains]
+    state = [math.nan] * c.nstate
+    for i, lam in enumerate(lams):
+        for k in range(lam):
+            j = st.estimate_index(design, i, k)
+            if j is not None and 0 <= j < c.nstate:
+                state[j] = RANGE_FACTORS["state"] * chains[i][k]
     d_states = set(getattr(c, "d_states", ()))
-    return np.array([settings.dhat_range if j in d_states else settings.state_range
-                     for j in range(c.nstate)]) if c.nstate else np.zeros(0)
+    init = c.init_expressions() if c.nstate else ()
+    for j in range(c.nstate):
+        if not math.isnan(state[j]):
+            continue
+        if j in d_states:
+            i = _d_output(c, j)
+            state[j] = RANGE_FACTORS["dhat"] * (dsc[i] if i is not None else max(dsc))
+            continue
+        v = 0.0
+        if j < len(init):
+            e = sp.sympify(init[j])
+            for k, sym in enumerate(c.meas):
+                if sym in e.free_symbols:
+                    try:
+                        g = abs(float(sp.diff(e, sym).xreplace(
+                            dict(zip(c.meas, [sp.Float(w) for w in operating_measurement(design)])))))
+                    except (TypeError, ValueError):
+                        g = 0.0
+                    if math.isfinite(g):
+                        v += g * meas[k]
+        state[j] = RANGE_FACTORS["state"] * (v if v > 0 else max(meas, default=1.0))
+
+    def pick(given, default, factor):
+        if given is not None:
+            return tuple(float(given) for _ in default)
+        return tuple(factor * float(v) for v in default)
+
+    if settings.state_range is not None or settings.dhat_range is not None:
+        state = [(settings.dhat_range if j in d_states else settings.state_range)
+                 if (settings.dhat_range if j in d_states else settings.state_range) is not None
+                 else state[j] for j in range(c.nstate)]
+    return SamplingRanges(
+        meas=pick(settings.meas_range, meas, RANGE_FACTORS["meas"]),
+        state=tuple(float(v) for v in state),
+        ref=pick(settings.ref_range, ref, RANGE_FACTORS["ref"]),
+        u=pick(settings.u_range, [float(v) for v in input_scales(plant)], RANGE_FACTORS["u"]),
+        dhat=pick(settings.dhat_range, dsc, RANGE_FACTORS["dhat"]))
 
 
-def _samples(design, ref_ctl: ReferenceController, settings: VerifySettings, dtype):
+def _samples(design, ref_ctl: ReferenceController, settings: VerifySettings, dtype, ranges=None):
     rng = np.random.default_rng(settings.seed)
     N = settings.samples
     c = design.controller
@@ -334,15 +436,16 @@ def _samples(design, ref_ctl: ReferenceController, settings: VerifySettings, dty
     x_op = np.array([float(subs[s]) for s in c.s]) if c.nstate else np.zeros(0)
     ref_op = np.array([float(subs[r]) for r in c.ref])
     u_op = np.array([float(v) for v in design.plant.operating_input])
-    widths = _state_widths(design, settings)
+    ranges = ranges or sampling_ranges(design, settings)
 
     def box(center, width, n):
-        return (center[:, None] + width * rng.uniform(-1, 1, size=(len(center), n))).astype(dtype)
+        w = np.asarray(width, float).reshape(-1, 1)
+        return (center[:, None] + w * rng.uniform(-1, 1, size=(len(center), n))).astype(dtype)
 
-    X = box(x_op, widths[:, None], N) if c.nstate else np.zeros((0, N), dtype)
-    M = box(meas0, settings.meas_range, N)
-    Rf = box(ref_op, settings.ref_range, N)
-    UA = box(u_op, settings.u_range, N)
+    X = box(x_op, ranges.state, N) if c.nstate else np.zeros((0, N), dtype)
+    M = box(meas0, ranges.meas, N)
+    Rf = box(ref_op, ranges.ref, N)
+    UA = box(u_op, ranges.u, N)
     return X, M, Rf, UA
 
 
@@ -377,7 +480,8 @@ def step_equivalence(design, ctl, settings: VerifySettings | None = None) -> Ste
     ref = ReferenceController(design)
     precision = ctl.manifest["precision"]
     dtype = np.float32 if precision == "float" else np.float64
-    X, M, Rf, UA = _samples(design, ref, settings, dtype)
+    ranges = sampling_ranges(design, settings)
+    X, M, Rf, UA = _samples(design, ref, settings, dtype, ranges)
     N = settings.samples
     X64, M64, R64, UA64 = (a.astype(np.float64) for a in (X, M, Rf, UA))
     r_u, r_d, det = ref.output_raw(X64, M64, R64)
@@ -417,8 +521,8 @@ def step_equivalence(design, ctl, settings: VerifySettings | None = None) -> Ste
             continue
         s_u_c[:, k], s_d_c[:, k], s_xn[:, k] = u, d, ctl.x
     # absolute floors of S_j: the sampling half-widths (module docstring)
-    floor_u, floor_d = settings.u_range, settings.dhat_range
-    floor_x = _state_widths(design, settings)
+    floor_u, floor_d = np.array(ranges.u), np.array(ranges.dhat)
+    floor_x = np.array(ranges.state)
     pairs = [("output u", c_u, r_us, floor_u), ("output d_hat", c_d, r_d, floor_d),
              ("update x", c_xn, r_xn, floor_x), ("step u", s_u_c, r_us, floor_u),
              ("step d_hat", s_d_c, r_d, floor_d), ("step x", s_xn, r_xs, floor_x)]
@@ -506,7 +610,9 @@ def _at_rest(run) -> bool:
 
 def _closed_loop_runs(design, ctl, plant, ref, x0, r, N, substeps):
     """``([(U, Y, D) of the C, (U, Y, D) of the reference], reference diverged)``."""
+    from ..model.scales import state_scales
     T = design.sample_time
+    blowup = _BLOWUP * state_scales(design.plant)
     runs = []
     diverged = False
     for which in ("c", "ref"):
@@ -532,7 +638,7 @@ def _closed_loop_runs(design, ctl, plant, ref, x0, r, N, substeps):
                 s, _ = ref.update(s, meas, r, u)
                 u = np.asarray(u, float)
             if not np.all(np.isfinite(u)) or not np.all(np.isfinite(x)) \
-                    or np.max(np.abs(x), initial=0.0) > _BLOWUP:
+                    or np.any(np.abs(x) > blowup):
                 diverged = diverged or which == "ref"
                 break
             U[k] = u
@@ -582,7 +688,7 @@ def float_replay(design, scenario=None, ctl=None, *, samples: int | None = None)
     scenario = scenario or _default_scenario(design)
     host, n = pil_sequence(design, scenario, samples)
     T = design.sample_time
-    label = f"{scenario.title or 'simulation'}, {n * T:g} s"
+    label = f"{scenario.title or 'simulation'}, {n * T:g} {design.plant.time_unit}"
     if host.diverged:
         return FloatReplay(samples=n, max_abs_u_diff=0.0, max_abs_dhat_diff=0.0, bound_u=0.0,
                            bound_dhat=0.0, rcs_ok=True, scenario=label, ran=False,

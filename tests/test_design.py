@@ -148,14 +148,16 @@ def test_guideline_warning_is_also_a_python_warning(wr_an):
 def test_defaults(wr_an):
     # outer default: settling 1 s, zeta 0.8 -> wn = 5, poles -4 +- 3j, m = (25, 8);
     # no observer table: the implemented estimator at -w_o x 3 with w_o five times the
-    # fastest of the outer poles (|p| = 5) and the plant's modes in the UDE form
+    # fastest of the outer poles (|p| = 5), the plant's modes in the UDE form
     # (s^2 - a2 s - a1 = 0: |s| = sqrt(-a1) = sqrt(26.7) = 5.167 for complex roots,
-    # since a2^2 + 4 a1 < 0), exactly (not rounded): w_o = 5 sqrt(26.7) = 25.83602...
+    # since a2^2 + 4 a1 < 0) and the true plant's rate of variation in time (eq. 55:
+    # c1 = 5 sin(15 t), c4 = 3 cos(5 t), c5 = 10 sin(10 t): 15), exactly (not
+    # rounded): w_o = 5 x 15 = 75.
     # By hand, with a_bar = (a1, a2): A_p - L C_p = [[-b1, 1], [a1 - b2, a2]], so
     # s P_o(s) + b2/tau = s^3 + (b1 - a2) s^2 + (b2 - a1 - a2 b1) s + b2/tau = (s + w_o)^3.
     a1, a2 = -26.7, 0.765
-    w = 5 * math.sqrt(-a1)
-    assert abs(w - 25.836) < 1e-4
+    w = 5 * max(5.0, math.sqrt(-a1), 15.0)
+    assert w == 75.0
     b1 = 3 * w + a2
     b2 = 3 * w ** 2 + a1 + a2 * b1
     d = quiet_design(wr_an, DesignSpec())
@@ -170,9 +172,9 @@ def test_defaults(wr_an):
 
 def test_defaults_with_tau_given_place_the_observer(wr_an):
     # a given tau cannot be combined with placing all three implemented poles: the
-    # observer gets the double pole at -25 (the paper's reading) and keeps tau
+    # observer gets the double pole at -w_o (the paper's reading) and keeps tau
     d = quiet_design(wr_an, DesignSpec(ude={"tau": 0.04}))
-    w = 5 * math.sqrt(26.7)           # exact: five times the plant's mode radius
+    w = 5 * 15.0           # exact: five times the true plant's rate of variation (eq. 55)
     assert d.observer_requested[0] == pytest.approx((complex(-w, 0),) * 2, rel=1e-12)
     # double pole at -w: b1 = 2 w + a2, b2 = w^2 + a1 + a2 b1
     b1 = 2 * w + 0.765

@@ -25,7 +25,8 @@ tables, one per output in output order.
 Defaults: ``structure = "observer_iol_udem"``, ``outer = {settling_time = 1, damping
 = 0.8}``, ``order = 1``, ``sample_time = 0.001``, ``euler``, no saturation. Without an
 ``observer`` table the *implemented* estimator is placed: ``implemented_poles`` all at
-``-w_o`` with ``w_o`` five times the fastest outer pole's magnitude (observer and UDE
+``-w_o`` with ``w_o`` five times the fastest of the outer poles' magnitudes, the plant's
+modes and the true plant's rate of variation in time (observer and UDE
 together, ``lambda + 1`` poles; ``tau`` follows). The paper's reading (eq. 37 places
 ``A_p - L C_p`` and ``tau`` separately) gives a fragile loop: its estimator
 polynomial is ``s P_o(s) + beta_lam/tau``, not ``P_o(s)(s + 1/tau)``. When ``tau`` is

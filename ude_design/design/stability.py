@@ -377,6 +377,23 @@ def _max_stable_T(ctrl, plant, method: str, continuous_stable: bool | None,
     return float(f"{lo:.6g}")
 
 
+def _time_variation_text(design) -> str:
+    """How fast the true plant varies against the estimator's bandwidth, for the
+    frozen-plant note: what no linear set can judge."""
+    from ..model.scales import time_variation_rate
+    rate = time_variation_rate(design.plant)
+    if not rate > 0:
+        return ""
+    tu = design.plant.time_unit
+    bws = [min(abs(complex(p)) for p in req) for req in (design.observer_requested or ()) if req]
+    bws += [1.0 / float(t) for t in (design.tau or ()) if t]
+    text = f" (it varies at up to {rate:.4g} rad/{tu}"
+    if bws and min(bws) < 5.0 * rate:
+        text += (f"; the estimator, at {min(bws):.4g} rad/{tu}, is slower than 5 x that: it may "
+                 "not follow d, and only the simulation can tell")
+    return text + ")"
+
+
 def max_stable_text(max_T: dict, time_unit: str = "s") -> str:
     """``"euler 0.007 s, tustin 0.01 s, ..."``; ``none`` for a method whose loop is
     unstable at every sample time (0 in ``max_T``: its continuous loop is unstable)."""
@@ -1052,7 +1069,7 @@ def analyze_stability(design: Design) -> Stability:
                      "with d exogenous ignores")
     if true_point.frozen:
         notes.append("the true plant varies with time: its sets are the loop frozen at t = 0, "
-                     "and the simulation judges that plant")
+                     "and the simulation judges that plant" + _time_variation_text(design))
     elif not true_point.found:
         notes.append(f"true plant: {true_point.note}; its sets are taken at the operating point")
     elif np.any(np.abs(np.array(true_point.x) - np.array([float(v) for v in design.plant.operating_point]))

@@ -28,6 +28,11 @@ values, ``(|C| |A|^k x_s)_i`` and, for ``k = lambda_i``, ``+ (|C| |A|^(lambda-1)
 a change of units ``x = D x'`` maps ``|A|`` to ``D^-1 |A| D``, so these scales map
 with the units. A derivative the linearisation does not reach gets the one below it
 times the plant's rate, else 1.
+
+:func:`time_variation_rate` reads how fast the true plant varies in time: the
+largest ``|d(arg)/dt|`` at ``t = 0`` of a trigonometric, exponential or hyperbolic
+function of ``t`` in the true parameters and the dynamics (``5*sin(15*t)``: 15
+rad per time unit). The estimator must follow a disturbance that varies this fast.
 """
 
 from __future__ import annotations
@@ -36,7 +41,7 @@ import math
 
 import numpy as np
 
-__all__ = ["state_scales", "input_scales", "plant_rate", "output_scales"]
+__all__ = ["state_scales", "input_scales", "plant_rate", "output_scales", "time_variation_rate"]
 
 
 def _jacobians(plant):
@@ -188,3 +193,30 @@ def output_scales(plant, relative_degree, linearization) -> tuple:
                 row = row @ A
         out.append(tuple(chain))
     return tuple(out)
+
+
+def time_variation_rate(plant) -> float:
+    """The true plant's rate of variation in time (module docstring); 0 when it does not
+    vary with ``t`` through a trigonometric, exponential or hyperbolic function."""
+    import sympy as sp
+
+    from .plant import TIME
+    kinds = (sp.sin, sp.cos, sp.tan, sp.exp, sp.sinh, sp.cosh, sp.tanh)
+    subs = {**dict(zip(plant.states, plant.operating_point)),
+            **dict(zip(plant.inputs, plant.operating_input)), **dict(plant.nominal)}
+    rate = 0.0
+    exprs = [sp.sympify(e) for e in (*plant.dynamics, *plant.true_values)]
+    for e in exprs:
+        if not e.has(TIME):
+            continue
+        for f in e.atoms(sp.Function):
+            if not isinstance(f, kinds) or not f.has(TIME):
+                continue
+            for a in f.args:
+                try:
+                    r = abs(complex(sp.diff(a, TIME).xreplace(subs).xreplace({TIME: 0}).evalf()))
+                except (TypeError, ValueError):
+                    continue
+                if math.isfinite(r):
+                    rate = max(rate, r)
+    return rate

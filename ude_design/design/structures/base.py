@@ -366,10 +366,14 @@ def _mode_radius(a_bar) -> float:
 
 
 def default_bandwidth(req: EstimatorRequest) -> float:
-    """The default estimator bandwidth ``w_o``: five times the faster of the fastest
-    outer-loop pole and the plant's own modes in the UDE form, exactly (not rounded:
-    the gains and ``tau`` follow the documented formula to rounding)."""
-    w_o = 5.0 * max(req.fastest_outer, _mode_radius(req.a_bar))
+    """The default estimator bandwidth ``w_o``: five times the fastest of the fastest
+    outer-loop pole, the plant's own modes in the UDE form and the true plant's rate of
+    variation in time (:func:`~ude_design.model.scales.time_variation_rate`: the
+    estimator follows a disturbance that varies as fast as the plant does), exactly
+    (not rounded: the gains and ``tau`` follow the documented formula to rounding)."""
+    from ...model.scales import time_variation_rate
+    w_o = 5.0 * max(req.fastest_outer, _mode_radius(req.a_bar),
+                    time_variation_rate(req.analysis.plant))
     if not w_o > 0:
         raise DesignError(f"{req.where}: no default estimator bandwidth (five times the fastest "
                           "outer-loop pole or plant mode, and all of them are at 0 here); give the "

@@ -309,13 +309,15 @@ def _cmd_generate(args) -> int:
 
 def _linear_fail(d) -> str:
     """The reasons of a FAIL linear verdict of ``d`` (docs/design.md), else empty: a
-    library is written for an unstable loop only with a warning."""
-    from .design.stability import analyze_stability
+    library is written for an unstable loop only with a warning. The lean check of
+    :func:`ude_design.design.lean.linear_fail` (the four verdict sets, no margins or
+    searches), not the whole stability analysis."""
+    from .design.lean import linear_fail
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        verdict, reasons = analyze_stability(d).verdict()
-    return "; ".join(reasons[:3]) + ("; ..." if len(reasons) > 3 else "") if verdict == "FAIL" else ""
+        reasons = linear_fail(d)
+    return "; ".join(reasons[:3]) + ("; ..." if len(reasons) > 3 else "")
 
 
 def _refuse_inadequate_float(d, pf, quiet: bool = False) -> None:

@@ -502,12 +502,52 @@ def _recommended_exact(design, at_T, plant) -> float | None:
     return best
 
 
+#: From this many states on, frequency responses go through the complex Schur form.
+_SCHUR_N = 24
+
+
+def _resolvent(A, B, C):
+    """``s -> C (sI - A)^-1 B``: a dense solve per point for a small ``A``; from
+    :data:`_SCHUR_N` states on, through ``A = Z T Z^H`` (complex Schur, backward
+    stable) computed once, so each point is a triangular solve (``n^2``, not ``n^3``:
+    a 3000-point grid at n = 100 in a fraction of a second instead of half a minute)."""
+    n = A.shape[0]
+    if n < _SCHUR_N:
+        I = np.eye(n)
+        return lambda s: C @ np.linalg.solve(s * I - A, B)
+    A, B, C = (np.ascontiguousarray(M) for M in (A, B, C))
+    key = (A.shape, B.shape, C.shape, A.tobytes(), B.tobytes(), C.tobytes())
+    hit = _SCHUR_CACHE.get(key)
+    if hit is None:
+        T, Z = scipy.linalg.schur(np.asarray(A, complex), output="complex")
+        hit = (T, Z.conj().T @ B, C @ Z)
+        if len(_SCHUR_CACHE) >= 16:
+            _SCHUR_CACHE.pop(next(iter(_SCHUR_CACHE)))
+        _SCHUR_CACHE[key] = hit
+    T, ZB, CZ = hit
+    diag = np.arange(n)
+
+    def at(s):
+        M = -T
+        M[diag, diag] += s
+        return CZ @ scipy.linalg.solve_triangular(M, ZB)
+    return at
+
+
+#: The Schur forms of the last few matrices :func:`_resolvent` saw (a margin's
+#: refinement evaluates the same loop at one point at a time).
+_SCHUR_CACHE: dict = {}
+
+
 def _freq(A, B, C, D, w) -> np.ndarray:
     n = A.shape[0]
     out = np.empty((len(w), C.shape[0], B.shape[1]), complex)
-    I = np.eye(n)
+    if not n:
+        out[:] = D
+        return out
+    res = _resolvent(A, B, C)
     for k, wk in enumerate(w):
-        out[k] = C @ np.linalg.solve(1j * wk * I - A, B) + D if n else D
+        out[k] = res(1j * wk) + D
     return out
 
 
@@ -590,10 +630,12 @@ def _freq_z(A, B, C, D, w, T) -> np.ndarray:
     """``C (zI - A)^-1 B + D`` at ``z = e^(j w T)``."""
     n = A.shape[0]
     out = np.empty((len(w), C.shape[0], B.shape[1]), complex)
-    I = np.eye(n)
+    if not n:
+        out[:] = D
+        return out
+    res = _resolvent(A, B, C)
     for k, wk in enumerate(w):
-        z = np.exp(1j * wk * T)
-        out[k] = C @ np.linalg.solve(z * I - A, B) + D if n else D
+        out[k] = res(np.exp(1j * wk * T)) + D
     return out
 
 

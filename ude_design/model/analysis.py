@@ -899,7 +899,8 @@ def analyze(plant: Plant, *, known_linear: str | Sequence = "jacobian",
             f"{what} = 0, so the normal coordinates and the zero dynamics do not exist there "
             "(choose another operating point)")
     T = _normal_coordinates(dxi, G0, lams)
-    if T.rank() < plant.n:
+    # numerically (SVD, relative tolerance): an exact rank is cubic in SymPy
+    if np.linalg.matrix_rank(np.array(T.tolist(), dtype=float)) < plant.n:
         raise AnalysisError("the output derivatives are not independent at the operating point")
     a_full = _exact_matrix(da) * T.inv()
     computed = []
@@ -958,16 +959,94 @@ def analyze(plant: Plant, *, known_linear: str | Sequence = "jacobian",
 ZERO_DYNAMICS_SIZE_LIMIT = 400
 
 
+#: Up to this many states the linear constraints of the zero dynamics are solved by
+#: SymPy exactly; beyond, numerically (:func:`_solve_affine`).
+_SYMBOLIC_SOLVE_N = 12
+#: Beyond this many internal states the zero dynamics are not written out (their
+#: eigenvalues still are): ``k`` dense expressions of ``n`` terms each.
+_PRINT_K = 20
+#: Up to this many internal states each printed ``eta'`` is simplified (SymPy's
+#: ``simplify`` costs about 0.4 s an expression).
+_SIMPLIFY_K = 8
+
+
+def _affine_in(e, xs: set):
+    """``({x: coefficient}, rest)`` when ``e`` is affine in the symbols ``xs``
+    (coefficients free of them), else None. Structural, in one pass over the tree
+    (it replaces ``n^2`` second derivatives per expression): an ``x`` itself, a sum of
+    affine terms, or a product with one affine factor in ``xs``; anything else that
+    involves ``xs`` is not affine (a product that cancels, ``x (1/x)``, is read as not:
+    the zero dynamics are then printed with their constraints)."""
+    if not (e.free_symbols & xs):
+        return {}, e
+    if e in xs:
+        return {e: sp.Integer(1)}, sp.Integer(0)
+    if e.is_Add:
+        coeffs: dict = {}
+        rest = sp.Integer(0)
+        for t in e.args:
+            r = _affine_in(t, xs)
+            if r is None:
+                return None
+            for x, c in r[0].items():
+                coeffs[x] = coeffs.get(x, sp.Integer(0)) + c
+            rest += r[1]
+        return coeffs, rest
+    if e.is_Mul:
+        dep = [f for f in e.args if f.free_symbols & xs]
+        if len(dep) != 1:
+            return None
+        r = _affine_in(dep[0], xs)
+        if r is None:
+            return None
+        other = sp.Mul(*[f for f in e.args if f is not dep[0]])
+        return {x: other * c for x, c in r[0].items()}, other * r[1]
+    return None
+
+
+def _solve_affine(affine, xs) -> list:
+    """``[{x: solution}]`` of ``sum_x c_x x + rest = 0`` (one entry of ``affine`` per
+    equation, numeric coefficients), by LU in double; ``[]`` when the coefficients are
+    not numbers or the system is singular. The solutions are affine in what ``rest``
+    holds (the ``eta``); entries of the inverse below 1e-13 of its largest are 0."""
+    n = len(xs)
+    A = np.zeros((len(affine), n))
+    try:
+        for i, (coeffs, _rest) in enumerate(affine):
+            for x, c in coeffs.items():
+                A[i, xs.index(x)] = float(c)
+    except (TypeError, ValueError):
+        return []
+    if A.shape[0] != n or not np.all(np.isfinite(A)):
+        return []
+    try:
+        Ainv = np.linalg.inv(A)
+    except np.linalg.LinAlgError:
+        return []
+    if not np.all(np.isfinite(Ainv)) or np.linalg.cond(A) > 1e12:
+        return []
+    Ainv[np.abs(Ainv) <= 1e-13 * np.max(np.abs(Ainv))] = 0.0
+    rest = [r for _c, r in affine]
+    return [{x: sp.Add(*[sp.Float(-Ainv[i, j]) * rest[j] for j in range(n) if Ainv[i, j] != 0])
+             for i, x in enumerate(xs)}]
+
+
 def _zero_dynamics_expressions(plant, T, lams, xi_nom, a_nom, b_nom, x0):
     """``("eta1 = ...", ...)`` and ``("eta1' = ...", ...)`` (see :class:`ZeroDynamics`)."""
     n, m = plant.n, plant.m
     total = sum(lams)
     xs = list(plant.states)
-    V = T[total:, :]
+    V = T[total:, :].tolist()         # rows of plain lists: indexing a SymPy Matrix is slow
     k = n - total
     etas = [sp.Symbol(f"eta{j + 1}", real=True) for j in range(k)]
-    coords = tuple(f"eta{j + 1} = {expr_text(sum((V[j, i] * xs[i] for i in range(n)), sp.Integer(0)))}"
-                   for j in range(k))
+
+    def row_of(j, vec):
+        return sp.Add(*[V[j][i] * vec[i] for i in range(n) if V[j][i] != 0])
+    eta_x = [row_of(j, xs) for j in range(k)]
+    coords = tuple(f"eta{j + 1} = {expr_text(eta_x[j])}" for j in range(k))
+    if k > _PRINT_K:
+        return coords, (f"eta' = V (f(x) + g(x) u*(x)) on xi(x) = (y0, 0, ...): {k} internal "
+                        f"states, more than {_PRINT_K} to print",)
     if xi_nom.inline_size() + a_nom.inline_size() + b_nom.inline_size() > ZERO_DYNAMICS_SIZE_LIMIT:
         return coords, ("eta' = V (f(x) + g(x) u*(x)) on xi(x) = (y0, 0, ...): too large to print",)
     xi = [sp.sympify(e) for e in xi_nom.inline()]
@@ -979,22 +1058,23 @@ def _zero_dynamics_expressions(plant, T, lams, xi_nom, a_nom, b_nom, x0):
         target += [sp.Float(float(xi[start].xreplace(x0d)))] + [sp.Integer(0)] * (lam - 1)
         start += lam
     eqs = [xi[i] - target[i] for i in range(total)] + \
-        [sum((V[j, i] * xs[i] for i in range(n)), sp.Integer(0)) - etas[j] for j in range(k)]
-    linear = all(sp.diff(e, s1, s2) == 0 for e in eqs for s1 in xs for s2 in xs)
+        [eta_x[j] - etas[j] for j in range(k)]
+    affine = [_affine_in(e, set(xs)) for e in eqs]
+    linear = all(c is not None for c in affine)
     if m > 1:
         ustar = b.adjugate() * sp.Matrix([-ai for ai in a]) / b.det()
     else:
         ustar = sp.Matrix([-a[0] / b[0, 0]])
     f, g, _ = plant.model("nominal")
     rhs = [f[i] + sum((g[i][j] * ustar[j] for j in range(m)), sp.Integer(0)) for i in range(n)]
-    eta_dot = [sum((V[j, i] * rhs[i] for i in range(n)), sp.Integer(0)) for j in range(k)]
+    eta_dot = [row_of(j, rhs) for j in range(k)]
     if linear:
-        sol = sp.solve(eqs, xs, dict=True)
+        sol = sp.solve(eqs, xs, dict=True) if n <= _SYMBOLIC_SOLVE_N else _solve_affine(affine, xs)
         if sol:
             out = []
             for j, e in enumerate(eta_dot):
                 e = e.xreplace(sol[0])
-                if sp.count_ops(e) <= ZERO_DYNAMICS_SIZE_LIMIT:
+                if k <= _SIMPLIFY_K and sp.count_ops(e) <= ZERO_DYNAMICS_SIZE_LIMIT:
                     e = sp.simplify(e)
                 out.append(f"eta{j + 1}' = {expr_text(e)}")
             return coords, tuple(out)

@@ -144,12 +144,12 @@ def _cmd_analyze(args) -> int:
 
 
 def _analyze(pf):
-    from .model.analysis import analyze
+    from .model.analysis_cache import cached_analysis
     from .model.settings import analysis_options
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return analyze(pf.plant, **analysis_options(pf.design))
+        return cached_analysis(pf.plant, **analysis_options(pf.design))
 
 
 def _design_overrides(args) -> dict:

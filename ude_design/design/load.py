@@ -12,7 +12,6 @@ from __future__ import annotations
 import warnings
 from typing import Any
 
-from ..model.analysis import analyze
 from ..model.plantfile import PlantFile, load_plant_file
 from ..model.settings import analysis_options
 from .spec import Design, DesignSpec, design
@@ -22,11 +21,14 @@ __all__ = ["analysis_of", "design_of", "load_design"]
 
 
 def analysis_of(pf: PlantFile, *, quiet: bool = True):
-    """The analysis of a plant file, honouring its ``[design]`` choices of a_bar and b0."""
+    """The analysis of a plant file, honouring its ``[design]`` choices of a_bar and b0
+    (from the per-user cache when the same plant was analysed before:
+    :mod:`ude_design.model.analysis_cache`)."""
+    from ..model.analysis_cache import cached_analysis
     with warnings.catch_warnings():
         if quiet:
             warnings.simplefilter("ignore")
-        return analyze(pf.plant, **analysis_options(pf.design))
+        return cached_analysis(pf.plant, **analysis_options(pf.design))
 
 
 def design_of(pf: PlantFile, *, quiet: bool = True, origin: str | None = None,

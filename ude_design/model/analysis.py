@@ -899,8 +899,10 @@ def analyze(plant: Plant, *, known_linear: str | Sequence = "jacobian",
             f"{what} = 0, so the normal coordinates and the zero dynamics do not exist there "
             "(choose another operating point)")
     T = _normal_coordinates(dxi, G0, lams)
-    # numerically (SVD, relative tolerance): an exact rank is cubic in SymPy
-    if np.linalg.matrix_rank(np.array(T.tolist(), dtype=float)) < plant.n:
+    # numerically (SVD of the row- and column-equilibrated matrix, whose rank is T's,
+    # at a tolerance relative to it, so the units do not matter): an exact rank is
+    # cubic in SymPy
+    if _equilibrated_rank(np.array(T.tolist(), dtype=float)) < plant.n:
         raise AnalysisError("the output derivatives are not independent at the operating point")
     a_full = _exact_matrix(da) * T.inv()
     computed = []
@@ -957,6 +959,18 @@ def analyze(plant: Plant, *, known_linear: str | Sequence = "jacobian",
 
 #: Largest written-out size of the zero dynamics that is simplified and printed.
 ZERO_DYNAMICS_SIZE_LIMIT = 400
+
+
+def _equilibrated_rank(M: np.ndarray) -> int:
+    """The rank of ``M`` after scaling each row, then each column, to a largest entry of 1
+    (a diagonal change of units on both sides keeps the rank)."""
+    M = np.array(M, float)
+    if not M.size or not np.all(np.isfinite(M)):
+        return 0
+    for axis in (1, 0):
+        s = np.max(np.abs(M), axis=axis, keepdims=True)
+        M = M / np.where(s > 0, s, 1.0)
+    return int(np.linalg.matrix_rank(M))
 
 
 #: Up to this many states the linear constraints of the zero dynamics are solved by

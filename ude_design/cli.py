@@ -171,12 +171,12 @@ def _cmd_analyze(args) -> int:
 
 
 def _analyze(pf):
-    from .model.analysis import analyze
+    from .model.analysis_cache import cached_analysis
     from .model.settings import analysis_options
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return analyze(pf.plant, **analysis_options(pf.design))
+        return cached_analysis(pf.plant, **analysis_options(pf.design))
 
 
 def _design_overrides(args) -> dict:
@@ -315,7 +315,7 @@ def _cmd_generate(args) -> int:
     if args.precision == "float":
         _refuse_inadequate_float(d, pf, quiet=_quiet(args))
         _clock(args).lap("float adequacy (host replay)")
-    level, failing = _linear_verdict(d)
+    level, failing = _linear_verdict(d, warn=bool(getattr(args, "strict", False)))
     _clock(args).lap("linear verdict")
     with output_folder(out, verb="generate", name=lib.name, force=args.force) as tmp:
         written = write_library(lib, tmp)
@@ -332,19 +332,29 @@ def _cmd_generate(args) -> int:
     return 1 if getattr(args, "strict", False) and level != "PASS" else 0
 
 
-def _linear_verdict(d, st=None) -> tuple:
+def _linear_verdict(d, st=None, warn: bool = True) -> tuple:
     """``(level, text)``: the linear verdict of ``d`` (docs/design.md) and, when it is FAIL,
-    its first reasons (a library is written for an unstable loop only with a warning)."""
-    from .design.stability import analyze_stability
+    its first reasons (a library is written for an unstable loop only with a warning).
 
-    if st is None:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            st = analyze_stability(d)
-    verdict, reasons = st.verdict()
+    With ``warn`` false only FAIL matters (no ``--strict``): the lean check of
+    :func:`ude_design.design.lean.linear_fail` (the four verdict sets, no margins or
+    searches) answers instead of the whole stability analysis, and any other level reads
+    ``"PASS"``."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        if st is None and not warn:
+            from .design.lean import linear_fail
+
+            reasons = linear_fail(d)
+            verdict = "FAIL" if reasons else "PASS"
+        else:
+            if st is None:
+                from .design.stability import analyze_stability
+
+                st = analyze_stability(d)
+            verdict, reasons = st.verdict()
     text = "; ".join(reasons[:3]) + ("; ..." if len(reasons) > 3 else "") if verdict == "FAIL" else ""
     return verdict, text
-
 
 
 def _refuse_inadequate_float(d, pf, quiet: bool = False) -> None:
@@ -444,7 +454,7 @@ def _cmd_verify(args) -> int:
             print(f"  {'step equivalence (' + str(s.samples) + ' samples)':<34} {r.precision:<9} "
                   f"{s.max_rel_err:12.3e} {s.bound:12.1e}  {'pass' if s.passed else 'FAIL'}")
             if c.ran:
-                print(f"  {f'closed loop, {c.duration:g} s, max|du|':<34} {r.precision:<9} "
+                print(f"  {f'closed loop, {c.duration:g} {d.plant.time_unit}, max|du|':<34} {r.precision:<9} "
                       f"{c.max_abs_u_diff:12.3e} {c.bound_abs:12.3e}  "
                       f"{'pass' if c.passed else 'FAIL'}")
                 if c.note:
@@ -696,7 +706,8 @@ def _cmd_robustness(args) -> int:
     files = res.report_files
     sm = res.summary
     d = res.prepared.base.design
-    code = _written_code({d.name: _linear_verdict(d)[0]}, args, "the campaign")
+    code = _written_code({d.name: _linear_verdict(d, warn=bool(getattr(args, "strict", False)))[0]},
+                         args, "the campaign")
     if args.json:
         _print_json(sm)
         return code

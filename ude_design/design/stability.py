@@ -389,6 +389,23 @@ def _max_stable_T(ctrl, plant, method: str, continuous_stable: bool | None,
     return float(f"{lo:.6g}")
 
 
+def _time_variation_text(design) -> str:
+    """How fast the true plant varies against the estimator's bandwidth, for the
+    frozen-plant note: what no linear set can judge."""
+    from ..model.scales import time_variation_rate
+    rate = time_variation_rate(design.plant)
+    if not rate > 0:
+        return ""
+    tu = design.plant.time_unit
+    bws = [min(abs(complex(p)) for p in req) for req in (design.observer_requested or ()) if req]
+    bws += [1.0 / float(t) for t in (design.tau or ()) if t]
+    text = f" (it varies at up to {rate:.4g} rad/{tu}"
+    if bws and min(bws) < 5.0 * rate:
+        text += (f"; the estimator, at {min(bws):.4g} rad/{tu}, is slower than 5 x that: it may "
+                 "not follow d, and only the simulation can tell")
+    return text + ")"
+
+
 def max_stable_text(max_T: dict, time_unit: str = "s") -> str:
     """``"euler 0.007 s, tustin 0.01 s, ..."``; ``none`` for a method whose loop is
     unstable at every sample time (0 in ``max_T``: its continuous loop is unstable)."""
@@ -497,12 +514,52 @@ def _recommended_exact(design, at_T, plant) -> float | None:
     return best
 
 
+#: From this many states on, frequency responses go through the complex Schur form.
+_SCHUR_N = 24
+
+
+def _resolvent(A, B, C):
+    """``s -> C (sI - A)^-1 B``: a dense solve per point for a small ``A``; from
+    :data:`_SCHUR_N` states on, through ``A = Z T Z^H`` (complex Schur, backward
+    stable) computed once, so each point is a triangular solve (``n^2``, not ``n^3``:
+    a 3000-point grid at n = 100 in a fraction of a second instead of half a minute)."""
+    n = A.shape[0]
+    if n < _SCHUR_N:
+        I = np.eye(n)
+        return lambda s: C @ np.linalg.solve(s * I - A, B)
+    A, B, C = (np.ascontiguousarray(M) for M in (A, B, C))
+    key = (A.shape, B.shape, C.shape, A.tobytes(), B.tobytes(), C.tobytes())
+    hit = _SCHUR_CACHE.get(key)
+    if hit is None:
+        T, Z = scipy.linalg.schur(np.asarray(A, complex), output="complex")
+        hit = (T, Z.conj().T @ B, C @ Z)
+        if len(_SCHUR_CACHE) >= 16:
+            _SCHUR_CACHE.pop(next(iter(_SCHUR_CACHE)))
+        _SCHUR_CACHE[key] = hit
+    T, ZB, CZ = hit
+    diag = np.arange(n)
+
+    def at(s):
+        M = -T
+        M[diag, diag] += s
+        return CZ @ scipy.linalg.solve_triangular(M, ZB)
+    return at
+
+
+#: The Schur forms of the last few matrices :func:`_resolvent` saw (a margin's
+#: refinement evaluates the same loop at one point at a time).
+_SCHUR_CACHE: dict = {}
+
+
 def _freq(A, B, C, D, w) -> np.ndarray:
     n = A.shape[0]
     out = np.empty((len(w), C.shape[0], B.shape[1]), complex)
-    I = np.eye(n)
+    if not n:
+        out[:] = D
+        return out
+    res = _resolvent(A, B, C)
     for k, wk in enumerate(w):
-        out[k] = C @ np.linalg.solve(1j * wk * I - A, B) + D if n else D
+        out[k] = res(1j * wk) + D
     return out
 
 
@@ -585,10 +642,12 @@ def _freq_z(A, B, C, D, w, T) -> np.ndarray:
     """``C (zI - A)^-1 B + D`` at ``z = e^(j w T)``."""
     n = A.shape[0]
     out = np.empty((len(w), C.shape[0], B.shape[1]), complex)
-    I = np.eye(n)
+    if not n:
+        out[:] = D
+        return out
+    res = _resolvent(A, B, C)
     for k, wk in enumerate(w):
-        z = np.exp(1j * wk * T)
-        out[k] = C @ np.linalg.solve(z * I - A, B) + D if n else D
+        out[k] = res(np.exp(1j * wk * T)) + D
     return out
 
 
@@ -1064,7 +1123,7 @@ def analyze_stability(design: Design) -> Stability:
                      "with d exogenous ignores")
     if true_point.frozen:
         notes.append("the true plant varies with time: its sets are the loop frozen at t = 0, "
-                     "and the simulation judges that plant")
+                     "and the simulation judges that plant" + _time_variation_text(design))
     elif not true_point.found:
         notes.append(f"true plant: {true_point.note}; its sets are taken at the operating point")
     elif np.any(np.abs(np.array(true_point.x) - np.array([float(v) for v in design.plant.operating_point]))

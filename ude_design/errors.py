@@ -22,6 +22,7 @@ __all__ = [
     "VerificationError",
     "SimulationError",
     "OutputError",
+    "TuneError",
     "require",
 ]
 
@@ -80,6 +81,10 @@ class SimulationError(UdeDesignError, ValueError):
 
 class OutputError(UdeDesignError, ValueError):
     """An output folder cannot be written (a file in the way, foreign files, no permission)."""
+
+
+class TuneError(UdeDesignError, ValueError):
+    """A tuning request is invalid (a structure with nothing to tune, a bad ``[tune]`` table)."""
 
 
 def require(value, kind, what: str, error: type = UdeDesignError, expected: str | None = None):

@@ -32,7 +32,7 @@ __all__ = ["PlantFile", "load_plant_file", "load_plant", "parse_plant_file", "BU
 BUILTIN_PLANTS = {"wing-rock": "wing_rock.toml", "wing_rock": "wing_rock.toml",
                   "srv02": "srv02.toml"}
 
-_TOP_KEYS = {"name", "description", "plant", "design", "simulation", "verify", "robustness"}
+_TOP_KEYS = {"name", "description", "plant", "design", "simulation", "verify", "robustness", "tune"}
 _PLANT_KEYS = {"states", "inputs", "outputs", "output_names", "operating_point", "operating_input",
                "units", "descriptions", "dynamics", "nominal", "true", "scales", "time_unit"}
 _REQUIRED_PLANT_KEYS = ("states", "inputs", "outputs", "dynamics")
@@ -69,6 +69,8 @@ class PlantFile:
         The path, or ``builtin:<name>``.
     robustness : mapping
         The raw ``[robustness]`` table (:mod:`ude_design.sim.robustness.spec`).
+    tune : mapping
+        The raw ``[tune]`` table (:mod:`ude_design.tune.settings`).
     """
 
     plant: Plant
@@ -78,6 +80,7 @@ class PlantFile:
     verify: Mapping = field(default_factory=lambda: MappingProxyType({}))
     source: str = ""
     robustness: Mapping = field(default_factory=lambda: MappingProxyType({}))
+    tune: Mapping = field(default_factory=lambda: MappingProxyType({}))
 
 
 def _table(doc: Mapping, key: str, where: str) -> Mapping:
@@ -194,6 +197,7 @@ def _parse(doc: Mapping, source: str) -> PlantFile:
         verify=_freeze(dict(_table(doc, "verify", ""))),
         source=source,
         robustness=_freeze(dict(_table(doc, "robustness", ""))),
+        tune=_freeze(dict(_table(doc, "tune", ""))),
     )
 
 

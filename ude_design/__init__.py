@@ -18,6 +18,7 @@ The main entry points of each stage are also available here (imported on first u
 
     from ude_design import make_plant, analyze, DesignSpec, analyze_stability
     from ude_design.design import design      # the function (the subpackage has its name)
+    from ude_design import tune_design        # ude_design.tune.tune (docs/tune.md)
 """
 
 from __future__ import annotations
@@ -39,6 +40,8 @@ _API = {
     "load_controller": "ude_design.codegen.clib",
     "verify_library": "ude_design.verify.host",
     "simulate": "ude_design.sim.simulate",
+    "tune_design": "ude_design.tune.tuner",
+    "TuneResult": "ude_design.tune.tuner",
 }
 
 __all__ = ["__version__", *_API]

@@ -676,6 +676,58 @@ def _cmd_robustness(args) -> int:
     return 0
 
 
+def _cmd_tune(args) -> int:
+    from pathlib import Path
+    from .errors import OutputError, TuneError
+    from .model.plantfile import load_plant_file
+    budget = None if args.budget_cpu is None else _positive_float(args.budget_cpu, "--budget-cpu",
+                                                                   TuneError)
+    clock = None if args.clock_hz is None else _positive_float(args.clock_hz, "--clock-hz",
+                                                               TuneError)
+    name = load_plant_file(args.plant).plant.name
+    figure = Path(args.figure or f"{name}_tune.png")
+    for path, option in ((figure, "--figure"), (args.write_plant, "--write-plant")):
+        if path is not None and Path(path).exists() and not args.force:
+            raise OutputError(f"{option} {path}: the file exists; give another name or --force")
+    if figure.suffix.lower() not in (".png", ".svg"):
+        raise OutputError(f"--figure {figure}: give a .png or .svg file")
+    from .tune import tune
+    from .tune.output import front_figure
+    tty = sys.stderr.isatty()
+    shown = {"stage": None}
+
+    def progress(stage, done, total, best):
+        if args.json or _quiet(args):
+            return
+        best_t = "" if best is None else (f"; best: tracking {best.tracking:.4g}, "
+                                          f"noise gain {best.noise_gain:.4g}")
+        line = f"tune {name}: {stage} {done}/{total}{best_t}"
+        if tty:
+            print("\r" + line[:110].ljust(110), end="", file=sys.stderr, flush=True)
+        elif stage != shown["stage"] or done == total:
+            print(line, file=sys.stderr, flush=True)
+        shown["stage"] = stage
+    res = tune(args.plant, goal=args.goal, structure=args.structure, budget_cpu=budget,
+               board=args.board, clock_hz=clock, progress=progress)
+    if tty and not args.json and not _quiet(args):
+        print(file=sys.stderr)
+    _clock(args).lap("tune")
+    front_figure(res, figure)
+    written = res.write_plant(args.write_plant, force=args.force) if args.write_plant else None
+    if args.json:
+        out = res.to_dict()
+        out["figure"] = str(figure)
+        out["written_plant"] = None if written is None else str(written)
+        _print_json(out)
+        return 0
+    if _quiet(args):
+        print(f"tune {name}: {'PASS' if res.feasible else 'no design meets every constraint'}")
+        return 0
+    print(res.text())
+    print(f"figure: {figure}" + (f"; plant file: {written}" if written else ""))
+    return 0
+
+
 # ---------------------------------------------------------------------- main
 def _parser() -> argparse.ArgumentParser:
     parser = _Parser(
@@ -792,6 +844,24 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true",
                    help="write into a folder holding other files (they stay; none is replaced)")
     p.set_defaults(func=_cmd_robustness)
+
+    p = sub.add_parser("tune", help="search the estimator's knobs against the sampled loop's "
+                                    "checks, [robustness], the noise gain and a CPU budget")
+    p.add_argument("plant", metavar="PLANT", help="built-in name (wing-rock, srv02) or plant file")
+    p.add_argument("--goal", choices=("tracking", "noise", "balanced"),
+                   help="what to minimise (default [tune].goal, else tracking)")
+    p.add_argument("--structure", metavar="NAME", help=" | ".join(STRUCTURE_NAMES))
+    p.add_argument("--write-plant", metavar="FILE",
+                   help="write a copy of the plant file with the tuned [design] table")
+    p.add_argument("--figure", metavar="FILE",
+                   help="the front's figure, .png or .svg (default <name>_tune.png)")
+    p.add_argument("--budget-cpu", metavar="PERCENT",
+                   help="largest CPU load of the step on --board (needs the cross toolchain)")
+    p.add_argument("--board", metavar="B", help="the board of --budget-cpu")
+    p.add_argument("--clock-hz", metavar="F", help="the board's clock (default: the board's)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--force", action="store_true", help="replace existing output files")
+    p.set_defaults(func=_cmd_tune)
     for p in sub.choices.values():
         _add_verbosity(p)
     return parser

@@ -46,6 +46,7 @@ CHECK_UNITS = {"gain_margin_db": "dB", "gain_reduction_margin_db": "dB", "phase_
 #: Grid of the lean margins (the stability stage uses 4000 and 2000 points).
 LEAN_POINTS = 500
 B_RATIO_POINTS = 17
+NOISE_RTOL = 1e-6
 
 
 @dataclass(frozen=True)
@@ -140,10 +141,9 @@ def tracking_cases(pf) -> list:
     """The scenarios of the tracking objective: the ``[[simulation.cases]]`` that keep
     the design and do not expect instability (the main scenario when there are none)."""
     from ..sim.scenario import cases_from_table, scenario_from_table
-    cases = cases_from_table(pf.simulation, pf.plant)
-    if not cases:
-        return [scenario_from_table(pf.simulation, pf.plant)]
-    return [c for c in cases if not c.overrides and c.expect != "unstable"]
+    cases = [c for c in cases_from_table(pf.simulation, pf.plant)
+             if not c.overrides and c.expect != "unstable"]
+    return cases or [scenario_from_table(pf.simulation, pf.plant)]
 
 
 def _violation(value, limit, short, unit="") -> dict:
@@ -308,7 +308,8 @@ class Evaluator:
         except (UdeDesignError, np.linalg.LinAlgError, ValueError) as exc:
             return Evaluation(point, table, False, False, error=str(exc))
         noise = None if m is None else m["noise_gain"]
-        if noise is not None and self.noise_gain_max is not None and noise > self.noise_gain_max:
+        if noise is not None and self.noise_gain_max is not None \
+                and noise > self.noise_gain_max * (1 + NOISE_RTOL):
             viol["noise_gain"] = _violation(noise, self.noise_gain_max,
                                             noise - self.noise_gain_max, "")
         ev = Evaluation(point, table, True, not viol, viol, m, noise)

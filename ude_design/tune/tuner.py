@@ -24,12 +24,12 @@ import numpy as np
 
 from ..errors import TuneError, UdeDesignError
 from ..model.plantfile import load_plant_file, resolve_plant_source, thaw
-from .evaluator import CHECK_UNITS, Evaluator
+from .evaluator import CHECK_UNITS, NOISE_RTOL, Evaluator
 from .knobs import knob_space
 from .search import search
 from .settings import GOALS, tune_settings
 
-__all__ = ["TuneResult", "tune", "full_check", "SCHEMA", "CpuBudget"]
+__all__ = ["TuneResult", "tune", "tune_design", "full_check", "SCHEMA", "CpuBudget"]
 
 SCHEMA = "ude-design/tune/1"
 RECHECKS = 3
@@ -48,18 +48,39 @@ class CpuBudget:
 class TuneResult:
     """What :func:`tune` found (``docs/tune.md``, "Output").
 
-    Attributes
+    Parameters
     ----------
-    design : dict
-        The tuned ``[design]`` table.
+    plant, source : str
+        The plant's name and its file.
+    goal : str
+        ``tracking``, ``noise`` or ``balanced``.
+    knobs : tuple of str
+        The knobs searched (``name[channel]`` for a MIMO design).
+    design, start_design : dict
+        The tuned and the starting ``[design]`` table.
     feasible : bool
-        Whether a candidate met every constraint (in the full check).
+        Whether a candidate met every constraint in the full check.
     binding : tuple of str
-        When none did: each constraint the least-bad candidate misses, and by how much.
+        When none did: each constraint the least bad candidate misses, and by how much.
     before, after : dict
-        The full check of the starting and the tuned design (:func:`full_check`).
+        :func:`full_check` of the starting and of the tuned design.
     front : tuple of dict
-        The Pareto front, tracking against noise gain (lean numbers).
+        The Pareto front (lean numbers): ``tracking``, ``noise_gain``, ``gain_db``,
+        ``phase_deg``, ``knobs``, ``design``.
+    evaluations, simulations : int
+        Candidates judged, cases simulated.
+    seconds : float
+        Wall time of the whole tune.
+    noise_gain_max : float
+        The noise gain constraint (``[tune].noise_gain_max``, else the start's).
+    notes : tuple of str
+    points : tuple
+        ``(tracking, noise gain, phase margin, feasible)`` of every simulated candidate.
+
+    Raises
+    ------
+    OutputError
+        From :meth:`write_plant` (an existing file without ``force``).
     """
 
     plant: str
@@ -172,7 +193,7 @@ def full_check(pf, table: dict, evaluator: Evaluator, *, budget: CpuBudget | Non
                                    "unit": CHECK_UNITS.get(c["name"], "")}
         ng = sampled["noise_gain"]
         cap = evaluator.noise_gain_max
-        if cap is not None and ng > cap * (1 + 1e-9):
+        if cap is not None and ng > cap * (1 + NOISE_RTOL):
             viol["noise_gain"] = {"value": ng, "limit": cap, "short": ng - cap, "unit": ""}
     tracking, cases = None, {}
     if evaluator.cases:
@@ -280,11 +301,24 @@ def tune(plant, *, goal: str | None = None, structure: str | None = None,
     evaluator.noise_gain_max = settings.noise_gain_max
     before = full_check(pf, table, evaluator, budget=budget, cpu_cache=cpu_cache)
     cap = settings.noise_gain_max
+    notes: list = []
     if cap is None:
         cap = before["noise_gain"]
     if cap is None:
-        raise TuneError(f"{pf.plant.name}: the starting design's sampled loop is unstable, so it has "
-                        "no noise gain to hold; give [tune].noise_gain_max")
+        # an unstable start has no noise gain: hold that of the design stage's default
+        # estimator placement for the same outer loop (docs/design.md)
+        default = {k: v for k, v in table.items() if k not in ("observer", "ude")}
+        ude = table.get("ude")
+        if isinstance(ude, dict) and "order" in ude:
+            default["ude"] = {"order": ude["order"]}
+        cap = evaluator.evaluate({}, default, simulate=False).noise_gain
+        if cap is None:
+            raise TuneError(f"{pf.plant.name}: the starting design's sampled loop is unstable, and so "
+                            "is the default estimator placement's: there is no noise gain to hold; "
+                            "give [tune].noise_gain_max")
+        notes.append(f"the starting design's sampled loop is unstable: the noise gain is held at "
+                     f"that of the default estimator placement, {cap:.4g} ([tune].noise_gain_max "
+                     "sets another limit)")
     evaluator.noise_gain_max = float(cap)
     start = evaluator.evaluate({}, table, simulate=False)
     if start.feasible and before["tracking"] is not None:
@@ -295,7 +329,7 @@ def tune(plant, *, goal: str | None = None, structure: str | None = None,
     # the full pipeline judges the result, never the search's own numbers
     ranked = sorted((e for e in res.evaluations if e.feasible and e.simulated),
                     key=lambda e: e.objective(goal, start))
-    chosen, after, notes = None, None, []
+    chosen, after = None, None
     for e in ranked[:RECHECKS]:
         if progress:
             progress("check", 1, 1, e)
@@ -326,3 +360,6 @@ def tune(plant, *, goal: str | None = None, structure: str | None = None,
         simulations=evaluator.simulations, seconds=time.monotonic() - t0,
         noise_gain_max=float(cap), notes=tuple(notes) + space.notes, points=points)
 
+
+#: :func:`tune` under the name ``ude_design`` exports (``ude_design.tune`` is the subpackage).
+tune_design = tune

@@ -1,0 +1,309 @@
+"""``ude-design tune`` (docs/tune.md): the result's constraints judged by the project's own loop
+linearisation (not the search's model), the front, the plant file's copy, the errors.
+
+The tuned case is a small plant written here (a second-order plant with a destabilising
+stiffness, an ESO, a short run), so that the search takes seconds.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+import warnings
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from ude_design.cli import main
+from ude_design.errors import OutputError, TuneError
+from ude_design.tune import tune, tune_settings
+from ude_design.tune.output import edit_design_table, toml_value, write_plant
+from ude_design.tune.search import pareto_front
+from ude_design.tune.knobs import observer_poles, spread_poles
+
+PLANT = """\
+# a second-order plant: stiffness a (unstable for a > 0), input gain b
+name = "spring"
+description = "x'' = a x - 0.5 x' + b u"
+
+[plant]
+states = ["x", "v"]
+inputs = ["u"]
+outputs = ["x"]
+
+[plant.dynamics]
+x = "v"
+v = "a*x - 0.5*v + b*u"
+
+[plant.nominal]
+a = 1.0
+b = 1.0
+
+[plant.true]   # time-invariant: the true-plant loop is judged too
+a = 2.0
+b = 1.3
+
+# the design to tune
+[design]
+structure = "observer_iol_eso"   # an extended-state observer
+outer = { poles = [-4.0, -5.0] }
+observer = { bandwidth = 60.0 }
+sample_time = 0.002
+discretization = "euler"
+
+[design.checks]
+gain_margin_db = 6.0
+
+[simulation]
+duration = 1.5
+reference = { preset = "step", amplitude = 0.2 }
+initial_state = { x = 0.0, v = 0.0 }
+transient = 1.0
+
+[robustness]
+samples = 10
+
+[robustness.parameters]
+b_ratio = { min = 0.6, max = 1.6 }
+
+[robustness.effects]
+delay = { min = 0.0, max = 0.004, step = 0.002 }
+"""
+
+
+@pytest.fixture(scope="module")
+def spring(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("tune")
+    path = folder / "spring.toml"
+    path.write_text(PLANT, encoding="utf-8")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = tune(path)
+    return path, res
+
+
+# ------------------------------------------------------------------ the result
+def _design_of(path, table):
+    from ude_design.design.load import design_of
+    from ude_design.model.plantfile import load_plant_file
+    pf = load_plant_file(path)
+    from dataclasses import replace
+    return design_of(replace(pf, design=table))
+
+
+def test_result_meets_the_constraints_by_the_stability_stage(spring):
+    """The tuned design, designed again from its table and judged by analyze_stability (the
+    loop linearisation of the stability stage) and loop_verdict, meets every default check on
+    the sampled loop, the noise cap, and the [robustness] interval and delay."""
+    from ude_design.design import stability as S
+    path, res = spring
+    assert res.feasible
+    d = _design_of(path, res.design)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        st = S.analyze_stability(d)
+    T = d.sample_time
+    assert st.stable["discrete_nominal_plant"] and st.stable["discrete_true_plant"]
+    mats = st.matrices
+    for ctrl, plant, z in ((mats["controller_nominal"], mats["plant_nominal"],
+                            st.discrete_nominal_plant),
+                           (mats["controller_true"], mats["plant_true"], st.discrete_true_plant)):
+        m = S._margins_sampled(ctrl, plant, T, d.discretization)
+        assert m["gain_db"] is None or m["gain_db"] >= 6.0
+        assert m["gain_reduction_db"] is None or m["gain_reduction_db"] >= 6.0
+        assert m["phase_deg"] is None or abs(m["phase_deg"]) >= 30.0
+        assert m["delay_s"] is None or m["delay_s"] >= 2 * T
+        # damping of the sampled eigenvalues mapped to the s-plane, computed here
+        s = [np.log(complex(v)) / T for v in z if abs(v) > 1e-12]
+        damp = [-x.real / abs(x) for x in s if abs(x.imag) > 1e-9 * abs(x)]
+        assert min(damp, default=1.0) >= 0.2
+    m_nom = S._margins_sampled(mats["controller_nominal"], mats["plant_nominal"], T,
+                               d.discretization)
+    assert m_nom["noise_gain"] <= res.noise_gain_max * (1 + 1e-9)
+    # [robustness]: b_ratio 0.6 .. 1.6 each alone, and a delay of 2 samples, by loop_verdict
+    # (true plant, its input matrix scaled; the campaign's scans are what the search used)
+    b_true = 1.3
+    for k in np.linspace(0.6, 1.6, 11):
+        v = S.loop_verdict(d, input_scale=k / b_true)
+        assert v.discrete, k
+    assert S.loop_verdict(d, delay_samples=2).discrete
+
+
+def test_result_is_no_worse_than_the_start_and_numbers_agree(spring):
+    path, res = spring
+    # the default noise cap is the start's sampled noise gain
+    assert res.noise_gain_max == pytest.approx(res.before["noise_gain"], rel=1e-12)
+    assert res.after["tracking"] <= res.before["tracking"] * (1 + 1e-9) or \
+        not res.before["feasible"]
+    # the JSON of the issue
+    d = res.to_dict()
+    for key in ("schema", "design", "before", "after", "front", "evaluations", "seconds"):
+        assert key in d
+    json.dumps(d, allow_nan=False, default=float)
+    assert all({"tracking", "noise_gain"} <= set(f) for f in d["front"])
+
+
+def test_front_is_a_front(spring):
+    """No point of the front is dominated by another of its points, and every simulated
+    feasible point is dominated by (or on) the front: checked by brute force here."""
+    _, res = spring
+    pts = [(f["tracking"], f["noise_gain"]) for f in res.front]
+    assert len(pts) >= 2
+    for i, (t, n) in enumerate(pts):
+        for j, (t2, n2) in enumerate(pts):
+            if i != j:
+                assert not (t2 <= t and n2 <= n and (t2 < t or n2 < n)), (pts[i], pts[j])
+    for t, n, _, feas in res.points:
+        if feas and t is not None and math.isfinite(t):
+            assert any(ft <= t * (1 + 1e-12) and fn <= n * (1 + 1e-12) for ft, fn in pts)
+
+
+def test_pareto_front_by_brute_force():
+    rng = np.random.default_rng(3)
+    evals = [SimpleNamespace(feasible=bool(rng.random() > 0.2), simulated=True,
+                             tracking=float(rng.random()), noise_gain=float(rng.random()))
+             for _ in range(60)]
+    front = pareto_front(evals)
+    ok = [e for e in evals if e.feasible]
+    expected = {id(e) for e in ok
+                if not any(o.tracking <= e.tracking and o.noise_gain <= e.noise_gain and o is not e
+                           for o in ok)}
+    assert {id(e) for e in front} == expected
+    assert [e.noise_gain for e in front] == sorted(e.noise_gain for e in front)
+
+
+# ------------------------------------------------------------------ knobs
+def test_observer_poles_polynomial():
+    """(s^2 + 2 zeta w s + w^2)(s + w): coefficients compared, not the roots."""
+    for zeta in (0.7, 1.0, 1.3):
+        poles = observer_poles(50.0, zeta, 3)
+        roots = [complex(p[0], p[1]) if isinstance(p, list) else complex(p) for p in poles]
+        got = np.real(np.poly(roots))
+        want = np.polymul([1.0, 2 * zeta * 50.0, 2500.0], [1.0, 50.0])
+        assert np.allclose(got, want, rtol=1e-5)      # 6 significant digits written
+    assert spread_poles(10.0, 2.0, 3) == [-5.0, -10.0, -20.0]
+
+
+# ------------------------------------------------------------------ the plant file's copy
+def _outside_design(text):
+    lines = text.splitlines(keepends=True)
+    start = next(i for i, ln in enumerate(lines) if ln.strip() == "[design]")
+    end = next(i for i in range(start + 1, len(lines)) if lines[i].lstrip().startswith("["))
+    return "".join(lines[:start]), "".join(lines[end:])
+
+
+def test_edit_keeps_every_other_byte():
+    new = {"structure": "observer_iol_eso", "outer": {"poles": [-4.0, -5.0]},
+           "observer": {"poles": [-30.0, -60.0, -120.0]}, "sample_time": 0.002,
+           "discretization": "euler", "observer_form": "predictive"}
+    out = edit_design_table(PLANT, new)
+    assert _outside_design(out) == _outside_design(PLANT)
+    doc = tomllib.loads(out)
+    assert doc["design"]["observer"] == {"poles": [-30.0, -60.0, -120.0]}
+    assert doc["design"]["observer_form"] == "predictive"
+    assert doc["design"]["checks"] == {"gain_margin_db": 6.0}
+    # the comment of an edited line stays
+    assert 'structure = "observer_iol_eso"   # an extended-state observer' in out
+    # a multi-line value replaced whole
+    text = PLANT.replace("observer = { bandwidth = 60.0 }", "observer = { poles = [\n  -60.0,\n"
+                         "  -60.0,\n  -60.0,\n] }")
+    out2 = edit_design_table(text, new)
+    assert tomllib.loads(out2)["design"]["observer"] == {"poles": [-30.0, -60.0, -120.0]}
+    assert _outside_design(out2) == _outside_design(text)
+
+
+def test_edit_keeps_crlf_and_removes_a_key():
+    text = PLANT.replace("\n", "\r\n")
+    new = {"structure": "observer_iol_eso", "outer": {"poles": [-4.0, -5.0]},
+           "observer": {"bandwidth": 80.0}, "sample_time": 0.002}
+    out = edit_design_table(text, new)
+    assert _outside_design(out) == _outside_design(text)
+    assert "\n" not in out.replace("\r\n", "")
+    assert "discretization" not in tomllib.loads(out)["design"]
+
+
+def test_write_plant_copy(spring, tmp_path):
+    path, res = spring
+    dest = tmp_path / "tuned.toml"
+    res.write_plant(dest)
+    text, new = path.read_text(), dest.read_bytes().decode()
+    assert _outside_design(new) == _outside_design(text)
+    doc = tomllib.loads(new)
+    got = {k: v for k, v in doc["design"].items() if k != "checks"}
+    assert got == {k: v for k, v in res.design.items() if k != "checks"}
+    with pytest.raises(OutputError, match="exists"):
+        res.write_plant(dest)
+    with pytest.raises(OutputError, match="plant file itself"):
+        write_plant(SimpleNamespace(source=str(path), design=res.design), path, force=True)
+
+
+def test_toml_values():
+    assert toml_value(1e-05) == "1e-05"
+    assert toml_value(2.0) == "2.0"
+    assert toml_value([[-1.5, 2.0], -3]) == "[[-1.5, 2.0], -3]"
+    assert tomllib.loads("x = " + toml_value({"a": "q\"x", "b": [1.0]}))["x"] == {"a": 'q"x',
+                                                                                  "b": [1.0]}
+
+
+# ------------------------------------------------------------------ errors
+@pytest.mark.parametrize("table, match", [
+    ({"goal": "fast"}, "goal must be one of"),
+    ({"noise_gain_max": -1.0}, "noise_gain_max must be a positive"),
+    ({"noise_gain_max": True}, "noise_gain_max must be a positive"),
+    ({"sample_times": []}, "sample_times must be a non-empty list"),
+    ({"sample_times": [0.001, 0.001]}, "twice"),
+    ({"sample_times": [1e9]}, "is not a sample time"),
+    ({"discretizations": ["bilinear"]}, "is not a method"),
+    ({"observer_forms": ["future"]}, "is not a form"),
+    ({"budget": 3}, "unknown key"),
+])
+def test_bad_tune_table(table, match):
+    with pytest.raises(TuneError, match=match):
+        tune_settings(table)
+
+
+def test_tune_table_accepted():
+    s = tune_settings({"goal": "balanced", "noise_gain_max": 100, "sample_times": [0.002],
+                       "discretizations": ["exact"], "observer_forms": ["current"]})
+    assert (s.goal, s.noise_gain_max, s.sample_times, s.discretizations, s.observer_forms) == \
+        ("balanced", 100.0, (0.002,), ("exact",), ("current",))
+
+
+def _cli(args, capsys):
+    rc = main(args)
+    out = capsys.readouterr()
+    return rc, out.out, out.err
+
+
+def test_cli_refuses_iol(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    path = tmp_path / "spring.toml"
+    path.write_text(PLANT)
+    rc, out, err = _cli(["tune", str(path), "--structure", "iol"], capsys)
+    assert rc == 2 and "nothing to tune" in err and "Traceback" not in err
+    assert err.count("\n") == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["spring.toml"]
+
+
+def test_cli_bad_tune_table(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    path = tmp_path / "spring.toml"
+    path.write_text(PLANT + '\n[tune]\ndiscretizations = ["bilinear"]\n')
+    rc, out, err = _cli(["tune", str(path)], capsys)
+    assert rc == 2 and "[tune].discretizations" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["spring.toml"]
+
+
+def test_budget_cpu_without_toolchain(tmp_path, capsys, monkeypatch):
+    import ude_design.target.cross as cross
+    monkeypatch.setattr(cross, "find_toolchain", lambda: None)
+    monkeypatch.chdir(tmp_path)
+    path = tmp_path / "spring.toml"
+    path.write_text(PLANT)
+    rc, out, err = _cli(["tune", str(path), "--budget-cpu", "20", "--board", "mps2-an386"], capsys)
+    assert rc == 2 and "arm-none-eabi-gcc" in err and "install" in err
+    with pytest.raises(TuneError, match="needs --board"):
+        tune(path, budget_cpu=20.0)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["spring.toml"]

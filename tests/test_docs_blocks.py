@@ -7,7 +7,7 @@ reader would use it (docs/architecture.md, "Documentation blocks").
   unless the block is preceded by ``<!-- plant: examples/X.toml -->``. A fragment's
   top-level table replaces the base's (``[plant]``: each of its sub-tables does).
   Then every table is checked by the code that reads it: the analysis and design,
-  ``[simulation]`` and its cases, ``[verify]``, ``[robustness]``.
+  ``[simulation]`` and its cases, ``[verify]``, ``[robustness]``, ``[tune]``.
 * ``python``: run in an empty working folder.
 * ``c``: compiled with the strict flags after the library's headers, ``<name>`` and
   ``<NAME>`` read as the committed wing_rock library (so documented prototypes must
@@ -169,6 +169,9 @@ def check_plant_file(path: Path) -> None:
         VerifySettings.from_table(pf.verify, pf.plant, simulation_initial_state=main.initial_state)
         if pf.robustness:
             campaign_from_table(pf.robustness, pf)
+        if pf.tune:
+            from ude_design.tune import tune_settings
+            tune_settings(pf.tune)
 
 
 @pytest.mark.parametrize("block", of("toml"))

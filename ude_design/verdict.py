@@ -160,6 +160,22 @@ def _failed_host_checks(r) -> str:
     return ", ".join(f for f in r.failed if not f.startswith("replay ")) or "see verification.json"
 
 
+def _remedy_with_tracking(reason: str, cases) -> str:
+    """The remedy's reason with the simulated tracking of the case that ran (the cost the
+    remedy's slower estimator puts at risk); other reasons unchanged."""
+    if not reason.startswith("remedy: "):
+        return reason
+    ran = [(met["case"], met.get("max_abs_error_after_transient"), met.get("output_units"))
+           for sc, met, res in cases if getattr(sc, "expect", None) != "unstable"
+           and met.get("max_abs_error_after_transient") is not None]
+    if not ran:
+        return reason
+    name, e, units = ran[0]
+    unit = f" {units[0]}" if units and units[0] else ""
+    return reason + (f"; with this design case {name} tracks to max|e| {e:.3g}{unit} after the "
+                     "transient (simulated), which a slower estimator puts at risk")
+
+
 def run_verdict(design, stability, *, host=None, target=None, target_diverged: bool = False,
                 cases=(), float_ok=None, float_reason: str = "") -> RunVerdict:
     """The verdict of one run (module docstring).
@@ -184,6 +200,7 @@ def run_verdict(design, stability, *, host=None, target=None, target_diverged: b
     RunVerdict
     """
     level, lin_reasons = stability.verdict()
+    lin_reasons = [_remedy_with_tracking(r, cases) for r in lin_reasons]
     fail = list(lin_reasons) if level == "FAIL" else []
     warn = list(lin_reasons) if level == "WARN" else []
     zd = design.analysis.zero_dynamics

@@ -57,7 +57,7 @@ from .linear import (closed_loop, linear_controller, linear_controller_at, linea
 
 __all__ = ["Stability", "analyze_stability", "paper_eq36_matrix", "discrete_closed_loop",
            "series_125", "loop_verdict", "LoopVerdict", "SET_LABELS", "VERDICT_SETS",
-           "DEFAULT_CHECKS"]
+           "DEFAULT_CHECKS", "tracking_bandwidth"]
 
 
 #: Every eigenvalue set, in display order, with the one label used everywhere
@@ -922,6 +922,16 @@ def _remedy(design, checks, margins) -> dict | None:
     else:                      # the design itself is unstable with the nominal plant
         fixed = ["implemented_nominal_plant"]
     ratio = margins["noise_gain"] / alt_m["noise_gain"] if alt_m["noise_gain"] > 0 else None
+    # the cost beside the benefit: how fast each rejects a disturbance at the plant input
+    bw_alt = tracking_bandwidth(ctrl, plant, alt.sample_time if structures.of(alt).discrete_native
+                                else None, alt.discretization)
+    try:
+        p0 = loop_equilibrium(design, "nominal")
+        c0, q0, _, _ = _loop_sets(design, p0, ControllerFunctions(design))
+        bw_now = tracking_bandwidth(c0, q0, design.sample_time if structures.of(design).discrete_native
+                                    else None, design.discretization)
+    except Exception:  # noqa: BLE001 - the design's own loop was analysed above; no number then
+        bw_now = None
 
     def db(v):
         return "inf" if v is None else f"{v:.3g} dB"
@@ -934,8 +944,43 @@ def _remedy(design, checks, margins) -> dict | None:
             f"{db(alt_m['gain_reduction_db'])}), phase margin {pm}"
             + (f", a {ratio:.3g}x lower noise gain" if ratio and ratio > 1 else
                (f", a {1 / ratio:.3g}x higher noise gain" if ratio else "")))
+    if bw_alt and bw_now:
+        word = "slower" if bw_alt < bw_now else "faster"
+        text += (f"; its linear tracking bandwidth (|S| at the plant input below -3 dB) is "
+                 f"{bw_alt:.3g} rad/s against {bw_now:.3g} now ({max(bw_now / bw_alt, bw_alt / bw_now):.2g}x "
+                 f"{word}: disturbances are rejected {'less' if word == 'slower' else 'more'} quickly)")
+    text += "; `ude-design tune` searches the balance of margins, noise gain and tracking"
     return {"observer": table, "tau": list(alt.tau), "margins": alt_m,
+            "tracking_bandwidth": {"remedy": bw_alt, "design": bw_now},
             "checks_fixed": fixed, "message": text}
+
+
+def tracking_bandwidth(ctrl, plant, T: float | None = None, method: str = "euler") -> float | None:
+    """The linear tracking bandwidth: the lowest frequency (rad/s) at which the sensitivity
+    ``|S| = |1/(1 + L_j)|`` at a plant input reaches ``1/sqrt(2)`` (a disturbance there is
+    attenuated by less than 3 dB above it), the smallest over the inputs; the sampled loop
+    with ``T``, the continuous one without. None: |S| stays below it up to the loop's
+    fastest rate (or the Nyquist frequency)."""
+    nu = plant.B.shape[1]
+    w_lo, w_hi = loop_rates(ctrl, plant)
+    if T is not None:
+        w_hi = min(w_hi * 1e3, np.pi / T)
+    w = np.logspace(np.log10(w_lo / 1e3), np.log10(w_hi), 1500)
+    out = []
+    for j in range(nu):
+        L = discrete_loop_at_input(ctrl, plant, T, method, j) if T is not None else \
+            loop_at_input(ctrl, plant, j)
+        A, B, C, D = L.A, L.B, L.C, L.D
+
+        def s_mag(x, A=A, B=B, C=C, D=D):
+            h = (_freq_z(A, B, C, D, [x], T) if T is not None else _freq(A, B, C, D, [x]))[0, 0, 0]
+            return abs(1.0 / (1.0 + h)) - 1.0 / np.sqrt(2.0)
+        H = (_freq_z(A, B, C, D, w, T) if T is not None else _freq(A, B, C, D, w))[:, 0, 0]
+        f = np.abs(1.0 / (1.0 + H)) - 1.0 / np.sqrt(2.0)
+        k = np.nonzero(f >= 0)[0]
+        if len(k) and k[0] > 0:
+            out.append(_bisect(s_mag, w[k[0] - 1], w[k[0]]))
+    return float(min(out)) if out else None
 
 
 def analyze_stability(design: Design) -> Stability:

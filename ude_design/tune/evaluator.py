@@ -80,13 +80,19 @@ class Evaluation:
         return self.tracking / t0 + self.noise_gain / n0
 
     def badness(self) -> float:
-        """The sum of the relative shortfalls (0: feasible), for the least-bad candidate."""
+        """The sum of the relative shortfalls (0: feasible), for the least-bad candidate; an
+        unstable loop counts 1e3 and an unstable simulation 1e6 beside them."""
         if not self.designed:
             return math.inf
         total = 0.0
-        for v in self.violations.values():
-            lim = abs(v["limit"]) if v["limit"] else 1.0
-            total += v["short"] / lim if math.isfinite(v["short"]) else 1e6
+        for k, v in self.violations.items():
+            if k == "simulation" or not math.isfinite(v["short"]):
+                total += 1e6
+            elif k.endswith("stable"):          # an unstable loop ranks below any stable one
+                total += 1e3 + v["short"]
+            else:
+                lim = abs(v["limit"]) if isinstance(v["limit"], (int, float)) and v["limit"] else 1.0
+                total += v["short"] / lim
         return total
 
 

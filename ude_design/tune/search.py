@@ -9,7 +9,11 @@
 3. **Compass search** from the best simulated point by the goal: each continuous
    knob (every channel on its own) moved by ``+-h`` in its unit coordinate, the
    first improvement taken, ``h`` halved when none improves, until ``h`` is below
-   :data:`MIN_STEP` or :data:`MAX_REFINE` candidates were judged.
+   :data:`MIN_STEP` or :data:`MAX_REFINE` candidates were judged. When no candidate
+   is feasible yet, the same search minimises the summed shortfall
+   (:meth:`~ude_design.tune.evaluator.Evaluation.badness`) from the least bad
+   candidate, for up to :data:`MAX_REFINE_INFEASIBLE` candidates, and turns to the
+   goal once a feasible one appears.
 
 The front is every simulated feasible candidate that no other beats on both
 tracking and noise gain (:func:`pareto_front`).
@@ -30,6 +34,7 @@ __all__ = ["SearchResult", "search", "pareto_front", "GRID_POINTS"]
 GRID_POINTS = {"log": 5, "linear": 3}
 SIMULATED_FROM_GRID = 6
 MAX_REFINE = 12
+MAX_REFINE_INFEASIBLE = 24
 MIN_STEP = 1.0 / 32
 
 
@@ -133,17 +138,22 @@ def search(space, evaluator, goal: str, start, *, progress=None) -> SearchResult
     for i, e in enumerate(pick):
         judge(e.point, simulate=True)
         tell("simulate", i + 1, len(pick))
-    # compass search from the best
-    best = best_so_far()
-    if best is None and start.feasible and start.simulated:
-        best = start
+    # compass search from the best: by the goal from a feasible point, else by the
+    # shortfall (badness) from the least bad one until a feasible point turns up
+    def score(e):
+        if e.feasible and e.simulated:
+            return e.objective(goal, start)
+        return 1e300 if not e.designed else 1e200 * (1.0 + e.badness())
+    pool = [e for e in cache.values() if e.designed]
+    best = min(pool, key=score) if pool else None
     refined = 0
+    limit = MAX_REFINE if best is not None and best.feasible else MAX_REFINE_INFEASIBLE
     if best is not None and space.continuous:
         combo = {k.label: best.point.get(k.label, k.start) for k in space.categorical}
         unit = {k.label: k.to_unit(best.point.get(k.label, k.start)) for k in space.continuous}
         h = 0.5 / (GRID_POINTS["log"] - 1)
-        f_best = best.objective(goal, start)
-        while h >= MIN_STEP and refined < MAX_REFINE:
+        f_best = score(best)
+        while h >= MIN_STEP and refined < limit:
             improved = False
             for k in space.continuous:
                 for sgn in (1.0, -1.0):
@@ -153,14 +163,14 @@ def search(space, evaluator, goal: str, start, *, progress=None) -> SearchResult
                         continue
                     e = judge(_point(space, u, combo), simulate=True)
                     refined += 1
-                    tell("refine", refined, MAX_REFINE)
-                    f = e.objective(goal, start)
+                    tell("refine", refined, limit)
+                    f = score(e)
                     if f < f_best:
                         f_best, unit, improved = f, u, True
                         break
-                    if refined >= MAX_REFINE:
+                    if refined >= limit:
                         break
-                if improved or refined >= MAX_REFINE:
+                if improved or refined >= limit:
                     break
             if not improved:
                 h /= 2.0

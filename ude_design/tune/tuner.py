@@ -217,7 +217,32 @@ def full_check(pf, table: dict, evaluator: Evaluator, *, budget: CpuBudget | Non
             "noise_gain": None if sampled is None else sampled["noise_gain"],
             "tracking": tracking, "cases": cases, "cpu": cpu,
             "linear_verdict": level, "violations": viol, "feasible": not viol,
-            "sample_time": T, "discretization": design.discretization}
+            "sample_time": T, "discretization": design.discretization,
+            "remedy_observer": None if st.remedy is None else st.remedy["observer"]}
+
+
+def _fallback_cap(table: dict, before: dict, evaluator) -> tuple:
+    """``(noise gain, what)`` of the remedy's table, else of the default placement's."""
+    tries = []
+    if before.get("remedy_observer") is not None:
+        t = dict(table, observer=before["remedy_observer"])
+        ude = t.get("ude")
+        if isinstance(ude, dict):
+            t["ude"] = {k: v for k, v in ude.items() if k != "tau"}
+        elif isinstance(ude, list):
+            t["ude"] = [{k: v for k, v in (u or {}).items() if k != "tau"} for u in ude]
+        tries.append((t, "the remedy the stability stage proposes (the implemented estimator at "
+                         "the requested bandwidth)"))
+    default = {k: v for k, v in table.items() if k not in ("observer", "ude")}
+    ude = table.get("ude")
+    if isinstance(ude, dict) and "order" in ude:
+        default["ude"] = {"order": ude["order"]}
+    tries.append((default, "the default estimator placement"))
+    for t, what in tries:
+        ng = evaluator.evaluate({}, t, simulate=False).noise_gain
+        if ng is not None:
+            return ng, what
+    return None, ""
 
 
 def _binding(viol: dict) -> list:
@@ -305,20 +330,16 @@ def tune(plant, *, goal: str | None = None, structure: str | None = None,
     if cap is None:
         cap = before["noise_gain"]
     if cap is None:
-        # an unstable start has no noise gain: hold that of the design stage's default
-        # estimator placement for the same outer loop (docs/design.md)
-        default = {k: v for k, v in table.items() if k not in ("observer", "ude")}
-        ude = table.get("ude")
-        if isinstance(ude, dict) and "order" in ude:
-            default["ude"] = {"order": ude["order"]}
-        cap = evaluator.evaluate({}, default, simulate=False).noise_gain
+        # an unstable start has no noise gain: hold that of the stability stage's remedy
+        # (the implemented estimator at the requested bandwidth), else that of the design
+        # stage's default placement for the same outer loop (docs/design.md)
+        cap, what = _fallback_cap(table, before, evaluator)
         if cap is None:
             raise TuneError(f"{pf.plant.name}: the starting design's sampled loop is unstable, and so "
-                            "is the default estimator placement's: there is no noise gain to hold; "
-                            "give [tune].noise_gain_max")
+                            "are its remedy's and the default estimator placement's: there is no "
+                            "noise gain to hold; give [tune].noise_gain_max")
         notes.append(f"the starting design's sampled loop is unstable: the noise gain is held at "
-                     f"that of the default estimator placement, {cap:.4g} ([tune].noise_gain_max "
-                     "sets another limit)")
+                     f"that of {what}, {cap:.4g} ([tune].noise_gain_max sets another limit)")
     evaluator.noise_gain_max = float(cap)
     start = evaluator.evaluate({}, table, simulate=False)
     if start.feasible and before["tracking"] is not None:

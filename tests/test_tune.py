@@ -307,3 +307,40 @@ def test_budget_cpu_without_toolchain(tmp_path, capsys, monkeypatch):
     with pytest.raises(TuneError, match="needs --board"):
         tune(path, budget_cpu=20.0)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["spring.toml"]
+
+
+# ------------------------------------------------------------------ the remedy's cost
+def test_remedy_states_its_cost_with_the_tracking_bandwidth():
+    """The DC motor's fragile design: the remedy's message gives the linear tracking
+    bandwidth of both designs; each is where |1/(1 + L(jw))| reaches 1/sqrt(2), checked
+    here with python-control's own frequency response of the loop at the plant input."""
+    import control
+    from ude_design.design import stability as S
+    from ude_design.design.equilibrium import ControllerFunctions, loop_equilibrium
+    from ude_design.pipeline import load_design
+    pf, d, st = load_design("examples/dc_motor.toml")
+    rem = st.remedy
+    assert rem is not None
+    bw = rem["tracking_bandwidth"]
+    assert bw["remedy"] and bw["design"]
+    assert f"{bw['remedy']:.3g} rad/s against {bw['design']:.3g} now" in rem["message"]
+    assert "ude-design tune" in rem["message"]
+    ctrl, plant = st.matrices["controller_nominal"], st.matrices["plant_nominal"]
+    L = S.loop_at_input(ctrl, plant, 0)
+    for w, ok in ((bw["design"], True), (bw["design"] * 0.9, False)):
+        s_mag = abs(1.0 / (1.0 + complex(control.evalfr(L, 1j * w))))
+        if ok:
+            assert s_mag == pytest.approx(1.0 / math.sqrt(2.0), rel=1e-6)
+        else:
+            assert s_mag < 1.0 / math.sqrt(2.0)
+
+
+def test_run_quotes_the_simulated_tracking_beside_the_remedy():
+    from ude_design.verdict import _remedy_with_tracking
+    met = {"case": "main", "max_abs_error_after_transient": 0.0123, "output_units": ["rad"]}
+    sc = SimpleNamespace(expect=None)
+    text = _remedy_with_tracking("remedy: the observer-UDE interaction ...", [(sc, met, None)])
+    assert text.endswith("case main tracks to max|e| 0.0123 rad after the transient (simulated), "
+                         "which a slower estimator puts at risk")
+    assert _remedy_with_tracking("gain margin 1 dB is under 6 dB", [(sc, met, None)]) == \
+        "gain margin 1 dB is under 6 dB"

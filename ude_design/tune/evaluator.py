@@ -286,7 +286,9 @@ class Evaluator:
             v = met["max_abs_error_after_transient"]
             if met["verdict"] == "unstable" or v is None:
                 v = math.inf
-                bad = bad or sc.name
+                at = met.get("diverged_at_s")
+                bad = bad or (sc.name + (f" (diverged at t = {at:.3g} s of {sc.duration:g} s)"
+                                         if at is not None else " (its error grows)"))
             out[sc.name] = v
             worst = max(worst, v)
         self.simulations += len(self.cases)

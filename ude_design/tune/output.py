@@ -282,6 +282,20 @@ def result_text(r) -> str:
 
 
 # ---------------------------------------------------------------- figure
+def _scale(axis, set_scale, values) -> None:
+    """Log scale with plain-text tick labels (the figures' text is inert: no mathtext)
+    over a decade or more, else linear."""
+    import matplotlib.ticker as mt
+    vals = [v for v in values if v and v > 0 and math.isfinite(v)]
+    if vals and max(vals) / min(vals) >= 10:
+        set_scale("log")
+        axis.set_major_locator(mt.LogLocator(subs=(1.0, 2.0, 5.0)))
+        axis.set_major_formatter(mt.FuncFormatter(lambda v, _: f"{v:.3g}"))
+        axis.set_minor_formatter(mt.NullFormatter())
+    else:
+        axis.set_major_formatter(mt.ScalarFormatter(useMathText=False))
+
+
 def front_figure(r, path) -> Path:
     """Tracking against noise gain of every simulated candidate (colour: sampled phase
     margin), the front joined, the starting and the chosen design marked."""
@@ -311,8 +325,11 @@ def front_figure(r, path) -> Path:
                         if mk == "s" else "tab:red")
         ax.axvline(r.noise_gain_max, color="0.5", linestyle=":", linewidth=0.8,
                    label="noise gain limit")
-        ax.set_xscale("log")
-        ax.set_yscale("log")
+        ends = [x for x in (r.before, r.after) if x.get("noise_gain") and x.get("tracking")]
+        _scale(ax.xaxis, ax.set_xscale, [p[1] for p in r.points if p[1]] + [r.noise_gain_max]
+               + [x["noise_gain"] for x in ends])
+        _scale(ax.yaxis, ax.set_yscale, [p[0] for p in r.points if p[0] and math.isfinite(p[0])]
+               + [x["tracking"] for x in ends if math.isfinite(x["tracking"])])
         ax.set_xlabel("noise gain of the sampled loop")
         ax.set_ylabel("tracking: max |e| after the transient")
         ax.set_title(f"{r.plant}: tune front (goal {r.goal})")

@@ -4,8 +4,9 @@
    :data:`GRID_POINTS` points of its range (a MIMO design's channels share the grid
    coordinate), judged by the linear constraints only.
 2. **Simulation** of up to :data:`SIMULATED_FROM_GRID` of the grid's feasible
-   points, spread evenly over their noise gains (the extremes included): tracking
-   is what costs (a C build per design).
+   points: spread evenly over their noise gains (the extremes included); for the
+   ``tracking`` goal half of them are the noisiest (a faster estimator tracks
+   better), for ``noise`` the quietest. Tracking is what costs (a C build per design).
 3. **Compass search** from the best simulated point by the goal: each continuous
    knob (every channel on its own) moved by ``+-h`` in its unit coordinate, the
    first improvement taken, ``h`` halved when none improves, until ``h`` is below
@@ -32,8 +33,8 @@ __all__ = ["SearchResult", "search", "pareto_front", "GRID_POINTS"]
 
 #: Grid points of a log knob and of a linear one (damping, spread).
 GRID_POINTS = {"log": 5, "linear": 3}
-SIMULATED_FROM_GRID = 6
-MAX_REFINE = 12
+SIMULATED_FROM_GRID = 10
+MAX_REFINE = 16
 MAX_REFINE_INFEASIBLE = 24
 MIN_STEP = 1.0 / 32
 
@@ -128,13 +129,19 @@ def search(space, evaluator, goal: str, start, *, progress=None) -> SearchResult
             tell("grid", done, total)
     # simulate a spread of the feasible grid points
     feas = sorted((e for e in grid_evals if e.feasible), key=lambda e: e.noise_gain)
+    n = SIMULATED_FROM_GRID
     if goal == "noise":
-        pick = feas[:SIMULATED_FROM_GRID]
-    elif len(feas) <= SIMULATED_FROM_GRID:
+        pick = feas[:n]
+    elif len(feas) <= n:
         pick = feas
     else:
-        idx = np.unique(np.round(np.linspace(0, len(feas) - 1, SIMULATED_FROM_GRID)).astype(int))
-        pick = [feas[i] for i in idx]
+        # a faster estimator tracks better and costs noise: for the tracking goal half the
+        # picks are the noisiest feasible points, the rest spread over the others
+        top = feas[-(n // 2):] if goal == "tracking" else []
+        rest = feas[:len(feas) - len(top)]
+        k = n - len(top)
+        idx = np.unique(np.round(np.linspace(0, len(rest) - 1, k)).astype(int))
+        pick = [rest[i] for i in idx] + top
     for i, e in enumerate(pick):
         judge(e.point, simulate=True)
         tell("simulate", i + 1, len(pick))

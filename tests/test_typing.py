@@ -36,6 +36,7 @@ PUBLIC = {
     "ude_design.report.cases": ["plants_report", "paper_report"],
     "ude_design.sim.robustness.campaign": ["run_campaign"],
     "ude_design.compare": ["compare"],
+    "ude_design.tune.tuner": ["tune_design"],
 }
 
 

@@ -25,7 +25,8 @@ from __future__ import annotations
 import itertools
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -42,7 +43,7 @@ MIN_STEP = 1.0 / 32
 @dataclass(frozen=True)
 class SearchResult:
     evaluations: tuple          # every Evaluation judged, in order
-    chosen: object              # the best feasible Evaluation, or the least bad one
+    chosen: Any                 # the best feasible Evaluation, or the least bad one
     front: tuple                # the Pareto front (Evaluations)
     feasible: bool
 

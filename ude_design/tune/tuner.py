@@ -19,6 +19,8 @@ import math
 import time
 import warnings
 from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Callable
 
 import numpy as np
 
@@ -138,7 +140,7 @@ def _cpu(design, scenario, budget: CpuBudget, cache: dict, key) -> dict:
     """The step's instruction count measured on the board (``target``'s PIL replay), cached
     per categorical combination (the gains do not change the instructions executed)."""
     from ..verify.pil import pil_verify
-    t = cache.get(key)
+    t: Any = cache.get(key)
     if t is None:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -250,9 +252,10 @@ def _binding(viol: dict) -> list:
     return [violation_text(k, v) for k, v in viol.items()]
 
 
-def tune(plant, *, goal: str | None = None, structure: str | None = None,
+def tune(plant: str | Path, *, goal: str | None = None, structure: str | None = None,
          budget_cpu: float | None = None, board: str | None = None,
-         clock_hz: float | None = None, progress=None) -> TuneResult:
+         clock_hz: float | None = None,
+         progress: Callable[[str, int, int, Any], None] | None = None) -> TuneResult:
     """Tune a plant file's estimator (module docstring; ``docs/tune.md``).
 
     Parameters
@@ -350,7 +353,8 @@ def tune(plant, *, goal: str | None = None, structure: str | None = None,
     # the full pipeline judges the result, never the search's own numbers
     ranked = sorted((e for e in res.evaluations if e.feasible and e.simulated),
                     key=lambda e: e.objective(goal, start))
-    chosen, after = None, None
+    chosen: Any = None
+    after: dict = {}
     for e in ranked[:RECHECKS]:
         if progress:
             progress("check", 1, 1, e)

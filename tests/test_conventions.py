@@ -19,7 +19,7 @@ from ude_design.cli import STRUCTURE_NAMES, _parser, main
 
 ROOT = Path(__file__).resolve().parents[1]
 VERBS = ("analyze", "design", "generate", "verify", "run", "report", "compare", "target",
-         "robustness")
+         "robustness", "tune")
 HEAVY = ("sympy", "casadi", "numpy", "scipy", "control", "matplotlib")
 #: one ``-v`` line: time since the start, the stage, the stage's own time
 CLOCK_LINE = re.compile(r"^\[ *\d+\.\d\d s\] .+: \d+\.\d\d s$")

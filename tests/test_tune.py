@@ -141,7 +141,7 @@ def test_result_is_no_worse_than_the_start_and_numbers_agree(spring):
     d = res.to_dict()
     for key in ("schema", "design", "before", "after", "front", "evaluations", "seconds"):
         assert key in d
-    json.dumps(d, allow_nan=False, default=float)
+    json.dumps(d, allow_nan=False)
     assert all({"tracking", "noise_gain"} <= set(f) for f in d["front"])
 
 
@@ -344,3 +344,70 @@ def test_run_quotes_the_simulated_tracking_beside_the_remedy():
                          "which a slower estimator puts at risk")
     assert _remedy_with_tracking("gain margin 1 dB is under 6 dB", [(sc, met, None)]) == \
         "gain margin 1 dB is under 6 dB"
+
+
+# ------------------------------------------------------------------ knobs per structure
+@pytest.mark.parametrize("structure, extra, knobs", [
+    ("observer_iol_eso", {}, ["bandwidth", "spread"]),
+    ("observer_iol_udem", {}, ["bandwidth", "spread"]),        # default: implemented poles
+    ("observer_iol_udem", {"observer": {"poles": [-30.0, -50.0]}, "ude": {"tau": 0.02}},
+     ["observer_bandwidth", "observer_damping", "tau"]),
+    ("iol_ude", {"ude": {"tau": 0.02}}, ["tau", "order"]),
+    ("iol_udem", {"ude": {"tau": 0.02}}, ["tau", "order"]),
+    ("iol_tdc", {}, ["sample_time"]),
+])
+def test_knobs_per_structure(tmp_path, structure, extra, knobs):
+    """Each structure's knobs (docs/tune.md); the table at the start designs the start, and
+    a moved knob lands in the table as docs/tune.md defines it."""
+    from ude_design.design.load import analysis_of
+    from ude_design.model.plantfile import load_plant_file, thaw
+    from ude_design.tune.evaluator import Evaluator
+    from ude_design.tune.knobs import knob_space
+    path = tmp_path / "spring.toml"
+    path.write_text(PLANT)
+    pf = load_plant_file(path)
+    table = {k: v for k, v in thaw(pf.design).items() if k not in ("observer",)}
+    table.update(structure=structure, **extra)
+    ev = Evaluator(pf, analysis_of(pf), robustness=False)
+    d = ev.design(table)
+    space = knob_space(d, table, tune_settings({}))
+    assert [k.name for k in space.continuous + space.categorical] == knobs
+    d0 = ev.design(space.table({}))
+    if d.observer_requested:
+        assert [complex(p) for p in d0.observer_requested[0]] == \
+            pytest.approx([complex(p) for p in d.observer_requested[0]], rel=1e-5)
+    assert d0.tau == pytest.approx(d.tau, rel=1e-5) and d0.sample_time == d.sample_time
+    k = space.continuous[0]
+    t = space.table({k.label: k.hi})
+    if k.name == "sample_time":
+        assert t["sample_time"] == pytest.approx(k.hi, rel=1e-6)
+    elif k.name == "tau":
+        assert t["ude"]["tau"] == pytest.approx(k.hi, rel=1e-6)
+    else:
+        poles = next(iter(t["observer"].values()))
+        mags = [abs(complex(*p)) if isinstance(p, list) else abs(p) for p in poles]
+        assert np.prod(mags) ** (1 / len(mags)) == pytest.approx(k.hi, rel=1e-5)
+
+
+def test_iol_has_nothing_to_tune(tmp_path):
+    from ude_design.design.load import analysis_of
+    from ude_design.model.plantfile import load_plant_file, thaw
+    from ude_design.tune.evaluator import Evaluator
+    from ude_design.tune.knobs import knob_space
+    path = tmp_path / "spring.toml"
+    path.write_text(PLANT)
+    pf = load_plant_file(path)
+    table = {k: v for k, v in thaw(pf.design).items() if k != "observer"}
+    table["structure"] = "iol"
+    d = Evaluator(pf, analysis_of(pf), robustness=False).design(table)
+    with pytest.raises(TuneError, match="nothing to tune"):
+        knob_space(d, table, tune_settings({}))
+    table.update(structure="iol_ude", ude={"tau": 0.02})
+    d = Evaluator(pf, analysis_of(pf), robustness=False).design(table)
+    with pytest.raises(TuneError, match="observer_forms: iol_ude has no observer"):
+        knob_space(d, table, tune_settings({"observer_forms": ["current"]}))
+    table.update(structure="iol_tdc")
+    table.pop("ude")
+    d = Evaluator(pf, analysis_of(pf), robustness=False).design(table)
+    with pytest.raises(TuneError, match="Euler by definition"):
+        knob_space(d, table, tune_settings({"discretizations": ["exact"]}))

@@ -104,13 +104,15 @@ class TuneResult:
     points: tuple = field(default=(), repr=False)    # every judged candidate, for the figure
 
     def to_dict(self) -> dict:
-        return {"schema": SCHEMA, "plant": self.plant, "goal": self.goal,
+        """The ``--json`` object (``docs/tune.md``); inf and NaN (a diverged case's
+        tracking) become null."""
+        return _finite({"schema": SCHEMA, "plant": self.plant, "goal": self.goal,
                 "knobs": list(self.knobs), "design": self.design,
                 "feasible": self.feasible, "binding": list(self.binding),
                 "noise_gain_max": self.noise_gain_max,
                 "before": self.before, "after": self.after, "front": list(self.front),
                 "evaluations": self.evaluations, "simulations": self.simulations,
-                "seconds": self.seconds, "notes": list(self.notes)}
+                "seconds": self.seconds, "notes": list(self.notes)})
 
     def text(self) -> str:
         from .output import result_text
@@ -119,6 +121,18 @@ class TuneResult:
     def write_plant(self, path, *, force: bool = False):
         from .output import write_plant
         return write_plant(self, path, force=force)
+
+
+def _finite(v):
+    if isinstance(v, dict):
+        return {str(k): _finite(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_finite(x) for x in v]
+    if isinstance(v, (float, np.floating)):
+        return float(v) if math.isfinite(v) else None
+    if isinstance(v, np.integer):
+        return int(v)
+    return v
 
 
 def _spec_table(table: dict, structure: str | None) -> dict:

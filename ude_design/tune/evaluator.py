@@ -32,7 +32,6 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ..design import stability as S
-from ..design import structures
 from ..design.equilibrium import ControllerFunctions, loop_equilibrium
 from ..design.spec import DesignSpec, design as make_design
 from ..errors import UdeDesignError
@@ -340,6 +339,3 @@ class Evaluator:
         return replace(ev, tracking=worst, cases=cases, simulated=True, feasible=not viol,
                        violations=viol)
 
-
-def _structure_note(design) -> str:
-    return structures.of(design).summary

@@ -194,7 +194,8 @@ def knob_space(design, table, settings) -> KnobSpace:
         return None if m == 1 else i
     obs_t = base.get("observer")
     tables = obs_t if isinstance(obs_t, list) else [obs_t] * m
-    if st.discrete_native and name == "iol_tdc":
+    if st.discrete_native and design.discretization != "exact":
+        # a discrete-time scheme by definition (time-delay control): its knob is T
         kind = "tdc"
         T = design.sample_time
         cont.append(Knob("sample_time", None, T, *_bounds(T, 10.0), unit="s"))
@@ -245,14 +246,14 @@ def knob_space(design, table, settings) -> KnobSpace:
                             choices=tuple(sorted({1, 2, order}))))
     if settings.sample_times:
         if kind == "tdc":
-            raise TuneError("[tune].sample_times: iol_tdc's sample time is its design knob "
+            raise TuneError(f"[tune].sample_times: {name}'s sample time is its design knob "
                             "already (tune searches it); remove the list")
         choices = tuple(dict.fromkeys((design.sample_time,) + tuple(settings.sample_times)))
         cat.append(Knob("sample_time", None, design.sample_time, scale="choice", choices=choices,
                         unit="s"))
     if settings.discretizations:
         if kind == "tdc" and any(d != "euler" for d in settings.discretizations):
-            raise TuneError("[tune].discretizations: iol_tdc is Euler by definition; "
+            raise TuneError(f"[tune].discretizations: {name} is Euler by definition; "
                             "remove the list")
         choices = tuple(dict.fromkeys((design.discretization,) + tuple(settings.discretizations)))
         cat.append(Knob("discretization", None, design.discretization, scale="choice",

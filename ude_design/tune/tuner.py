@@ -384,6 +384,14 @@ def tune(plant: str | Path, *, goal: str | None = None, structure: str | None = 
         chosen = e
         after = full_check(pf, e.table, evaluator, budget=budget, cpu_cache=cpu_cache)
         binding = _binding(after["violations"])
+        # the noise limit alone: the quietest candidate every other linear constraint admits
+        only = [x.noise_gain for x in res.evaluations
+                if x.designed and x.noise_gain is not None and set(x.violations) == {"noise_gain"}]
+        if only:
+            q = min(only)
+            binding.append(f"noise gain limit: the quietest candidate that meets every other "
+                           f"linear constraint has {q:.4g}, {q / cap:.3g}x the limit {cap:.4g} "
+                           "([tune].noise_gain_max sets another)")
     front = [{"tracking": e.tracking, "noise_gain": e.noise_gain,
               "gain_db": e.margins.get("gain_db") if e.margins else None,
               "phase_deg": e.margins.get("phase_deg") if e.margins else None,

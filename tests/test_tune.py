@@ -411,3 +411,33 @@ def test_iol_has_nothing_to_tune(tmp_path):
     d = Evaluator(pf, analysis_of(pf), robustness=False).design(table)
     with pytest.raises(TuneError, match="Euler by definition"):
         knob_space(d, table, tune_settings({"discretizations": ["exact"]}))
+
+
+@pytest.mark.arm
+@pytest.mark.slow
+def test_budget_cpu_picks_a_longer_sample_time(tmp_path):
+    """A CPU budget below the start's load, with a longer sample time among the candidates:
+    the result runs at that sample time, and the target's own PIL timing of the tuned design
+    is within the budget."""
+    from ude_design.target.cross import find_toolchain
+    if find_toolchain() is None:
+        pytest.skip("needs the Arm cross tools and QEMU")
+    from ude_design.sim.scenario import scenario_from_table
+    from ude_design.verify.pil import pil_verify
+    path = tmp_path / "spring.toml"
+    path.write_text(PLANT + "\n[tune]\nsample_times = [0.004]\n")
+    from ude_design.model.plantfile import load_plant_file
+    pf = load_plant_file(path)
+    sc = scenario_from_table(pf.simulation, pf.plant)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        load0 = pil_verify(_design_of(path, dict(pf.design)), sc, samples=64,
+                           board="mps2-an386").timing.cpu_load_percent
+        budget = 0.75 * load0
+        res = tune(path, budget_cpu=budget, board="mps2-an386")
+    assert res.feasible and res.design["sample_time"] == 0.004
+    assert res.before["violations"]["cpu_load"]["value"] == pytest.approx(load0, rel=1e-9)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        t = pil_verify(_design_of(path, res.design), sc, samples=64, board="mps2-an386").timing
+    assert t.cpu_load_percent <= budget

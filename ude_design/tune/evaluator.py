@@ -15,7 +15,9 @@ Per candidate (``docs/tune.md``, "Constraints"):
    (17 points, log spaced, the ends included) and at the largest delay (whole
    samples), each alone, as the campaign's scans judge them (a
    :class:`~ude_design.sim.robustness.context.DesignContext` without its harness);
-4. the noise gain of the sampled loop at most ``noise_gain_max``;
+4. the noise gain of the sampled loop at most ``noise_gain_max``; with a CPU budget,
+   the step's CPU load on the board (:attr:`Evaluator.cpu`: the instruction count
+   measured once per categorical combination, over the candidate's sample time);
 5. only when 2-4 hold: the ``[simulation]`` cases that keep the design (no
    override, no ``expect = "unstable"``), with the generated C in the loop; the
    tracking is the largest error after the transient over them.
@@ -167,6 +169,8 @@ class Evaluator:
         self.count = 0
         self.simulations = 0
         self.true_frozen = False
+        #: with --budget-cpu: ``(limit percent, design -> CPU load percent)``
+        self.cpu = None
         self.rob = None
         if robustness and pf.robustness:
             from ..sim.robustness.campaign import _scenario_of
@@ -319,6 +323,11 @@ class Evaluator:
                 and noise > self.noise_gain_max * (1 + NOISE_RTOL):
             viol["noise_gain"] = _violation(noise, self.noise_gain_max,
                                             noise - self.noise_gain_max, "")
+        if self.cpu is not None and not viol:
+            limit, load_of = self.cpu
+            load = load_of(design)
+            if load > limit:
+                viol["cpu_load"] = _violation(load, limit, load - limit, "%")
         ev = Evaluation(point, table, True, not viol, viol, m, noise)
         if simulate:
             ev = self.add_tracking(ev, design)

@@ -197,7 +197,7 @@ def full_check(pf, table: dict, evaluator: Evaluator, *, budget: CpuBudget | Non
     lean = evaluator.evaluate({}, table, simulate=False, full=True)
     viol = dict(lean.violations)
     # the checks again, on the full-resolution sampled margins
-    for k in [k for k in viol if k in CHECK_UNITS or k == "noise_gain"]:
+    for k in [k for k in viol if k in CHECK_UNITS or k in ("noise_gain", "cpu_load")]:
         viol.pop(k)
     if sampled is not None:
         disc = st.discrete_nominal_plant
@@ -340,6 +340,14 @@ def tune(plant: str | Path, *, goal: str | None = None, structure: str | None = 
     if progress:
         progress("start", 0, 1, None)
     cpu_cache: dict = {}
+    if budget is not None:
+        sc0 = evaluator.cases[0] if evaluator.cases else None
+
+        def load_of(design):
+            key = (design.structure, tuple(design.order), design.discretization,
+                   design.observer_form)
+            return _cpu(design, sc0, budget, cpu_cache, key)["cpu_load_percent"]
+        evaluator.cpu = (budget.percent, load_of)
     evaluator.noise_gain_max = settings.noise_gain_max
     before = full_check(pf, table, evaluator, budget=budget, cpu_cache=cpu_cache)
     cap = settings.noise_gain_max
@@ -372,7 +380,7 @@ def tune(plant: str | Path, *, goal: str | None = None, structure: str | None = 
     for e in ranked[:RECHECKS]:
         if progress:
             progress("check", 1, 1, e)
-        chk = full_check(pf, e.table, evaluator, budget=budget, cpu_cache=cpu_cache)
+        chk = full_check(pf, e.table, evaluator, budget=budget, cpu_cache={})
         if chk["feasible"]:
             chosen, after = e, chk
             break
@@ -382,7 +390,7 @@ def tune(plant: str | Path, *, goal: str | None = None, structure: str | None = 
     if chosen is None:
         e = res.chosen if not res.feasible else (ranked[0] if ranked else res.chosen)
         chosen = e
-        after = full_check(pf, e.table, evaluator, budget=budget, cpu_cache=cpu_cache)
+        after = full_check(pf, e.table, evaluator, budget=budget, cpu_cache={})
         binding = _binding(after["violations"])
         # the noise limit alone: the quietest candidate every other linear constraint admits
         only = [x.noise_gain for x in res.evaluations

@@ -57,7 +57,9 @@ from __future__ import annotations
 
 import math
 import multiprocessing
+import os
 import re
+import time
 import warnings
 from dataclasses import dataclass, field
 from typing import Mapping, Sequence
@@ -85,9 +87,15 @@ __all__ = [
     "SOLVE_TIME_LIMIT",
 ]
 
-#: Seconds SymPy may spend on solving ``b(x) = 0`` / ``det B(x) = 0``, counted
-#: from the moment the solving subprocess is running (its start-up is not counted).
+#: Seconds of CPU time SymPy may spend on solving ``b(x) = 0`` / ``det B(x) = 0``,
+#: counted from the moment the solving subprocess is running (its start-up is not
+#: counted). CPU time, not wall time, so the answer does not depend on the machine's
+#: load (where the process's CPU time cannot be read, wall time stands in for it).
 SOLVE_TIME_LIMIT = 0.4
+
+#: Wall-clock seconds after which the solving subprocess is stopped whatever its CPU
+#: time (a host so loaded that 0.4 s of CPU takes longer than this).
+_SOLVE_WALL_LIMIT = 120.0
 
 #: Seconds the solving subprocess may take to start (a fork; long only on a loaded host).
 _START_TIME_LIMIT = 30.0
@@ -465,6 +473,33 @@ def _solve_worker(conn, expr, syms):
         conn.close()
 
 
+def _cpu_seconds(pid: int):
+    """The CPU time (user + system) process ``pid`` has used, or None where it cannot
+    be read (no ``/proc``)."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            fields = fh.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def _await_solution(parent, proc):
+    """The solver's message, or None once it has used :data:`SOLVE_TIME_LIMIT` seconds of
+    CPU time (or :data:`_SOLVE_WALL_LIMIT` of wall time)."""
+    start = _cpu_seconds(proc.pid)
+    if start is None:
+        return parent.recv() if parent.poll(SOLVE_TIME_LIMIT) else None
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < _SOLVE_WALL_LIMIT:
+        if parent.poll(0.02):
+            return parent.recv()
+        used = _cpu_seconds(proc.pid)
+        if used is None or used - start > SOLVE_TIME_LIMIT:
+            return parent.recv() if parent.poll(0) else None
+    return None
+
+
 def _zero_set(expr_prog: Program, plant: Plant, what: str) -> ZeroSet:
     if expr_prog.inline_size() > SOLVE_SIZE_LIMIT:
         return ZeroSet(False, (), f"{what} is too large to solve symbolically")
@@ -484,16 +519,15 @@ def _zero_set(expr_prog: Program, plant: Plant, what: str) -> ZeroSet:
     child.close()
     result = None
     try:
-        if parent.poll(_START_TIME_LIMIT) and parent.recv()[0] == "started" \
-                and parent.poll(SOLVE_TIME_LIMIT):
-            result = parent.recv()
+        if parent.poll(_START_TIME_LIMIT) and parent.recv()[0] == "started":
+            result = _await_solution(parent, proc)
     except EOFError:
         result = None
     if proc.is_alive():
         proc.terminate()
     proc.join(1.0)
     if result is None:
-        return ZeroSet(False, (), f"{what} = 0 not solved within {SOLVE_TIME_LIMIT} s")
+        return ZeroSet(False, (), f"{what} = 0 not solved within {SOLVE_TIME_LIMIT} s of CPU time")
     status, payload = result
     if status != "ok":
         return ZeroSet(False, (), f"{what} = 0 not solved ({payload})")

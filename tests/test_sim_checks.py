@@ -140,6 +140,9 @@ def test_a_dip_away_from_a_held_setpoint_warns(tmp_path):
     assert " ms;" in reason
     # the UDE removes the load: the error settles (a settling failure would be a bug)
     assert _check(on_disk, "settling")["passed"]
+    md = (tmp_path / "out" / "report.md").read_text()
+    assert f"| undershoot | x | {c['value']:.4g} | 25 | WARN |" in md
+    assert "| settling | x |" in md and "| overshoot | x | n/a | 25 | pass |" in md
 
 
 @pytest.mark.slow

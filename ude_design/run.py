@@ -268,8 +268,15 @@ def _report_md(pf, d, st, o, host, target_result, target_note, scenario, verdict
                      f"{target_result.precision} | "
                      f"{target_result.max_abs_u_diff:.3g} | {target_result.bound_u:.3g} "
                      f"| {'pass' if target_result.passed else 'FAIL'} |")
+    checks = ["| check | output or input | value (% of scale) | threshold (%) | verdict |",
+              "|---|---|---|---|---|"]
+    for c in verdict.simulation_checks:
+        checks.append(f"| {c.check} | {c.signal} | "
+                      + ("n/a" if c.value is None else f"{c.value:.4g}")
+                      + f" | {c.threshold:g} | {'pass' if c.passed else 'WARN'} |")
     lines += ["", target_note, "", "## Simulation", "", scenario.title + f" ({scenario.references[0].text})",
-              "", *metrics_table([o]), "", f"![main]({fig})", "",
+              "", *metrics_table([o]), "", "Transient checks (`[simulation.checks]`, docs/simulation.md):",
+              "", *checks, "", f"![main]({fig})", "",
               "## Design figures", "", *[f"![{Path(f).stem}]({f})" for f in design_figs], "",
               "## Files", "", f"- {', '.join(f'`c/{p}/`' for p in host)}: the C libraries "
               "(see their headers)",

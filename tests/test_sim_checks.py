@@ -291,3 +291,15 @@ def test_the_papers_figures_pass_every_check_with_the_defaults(plant, case):
         (s,) = [c for c in results if c.check == "settling"]
         # the band 5 % holds it; the issue's first choice of 2 % would not
         assert 2.0 < s.value < 5.0 and s.scale == pytest.approx(0.2)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("plant,verdict", [("srv02", "PASS"), ("wing-rock", "WARN")])
+def test_the_paper_plants_keep_their_run_verdicts(plant, verdict, tmp_path):
+    """SRV02 passes; wing-rock WARNs on its linear checks alone (gain margin 5.76 dB, phase
+    margin 20 deg, damping 0.159): no transient check adds a reason."""
+    from ude_design.run import run_main
+    summary = run_main(plant, tmp_path / "o", progress=lambda *a: None, target=False)
+    assert summary["verdict"] == verdict, summary["reasons"]
+    assert not [r for r in summary["reasons"] if r.startswith("case ")]
+    assert summary["simulation_checks"] and all(c["passed"] for c in summary["simulation_checks"])

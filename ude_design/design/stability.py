@@ -39,7 +39,6 @@ import warnings
 from typing import TYPE_CHECKING
 from dataclasses import dataclass, field
 
-import control
 import numpy as np
 import scipy.linalg
 from scipy.optimize import linear_sum_assignment
@@ -51,6 +50,8 @@ from .discretize import EMULATIONS, expm_scaled, numeric_pair
 from .equilibrium import ControllerFunctions, LoopPoint, loop_equilibrium
 
 if TYPE_CHECKING:
+    import control
+
     from .spec import Design
 from .linear import (closed_loop, linear_controller, linear_controller_at, linear_plant,
                      linear_plant_at)
@@ -574,6 +575,7 @@ def loop_at_input(ctrl, plant, j: int) -> control.StateSpace:
     Ak = ctrl.A + ctrl.Bu @ ctrl.C
     Bk = ctrl.Bm + ctrl.Bu @ ctrl.Dm
     Acl, Bcl, Ccl = _broken_at_input(plant.A, plant.B, plant.M, Ak, Bk, ctrl.C, ctrl.Dm, j)
+    import control      # python-control costs a second of import: only here
     return control.ss(Acl, Bcl, -Ccl, np.zeros((1, 1)))
 
 
@@ -585,6 +587,7 @@ def noise_to_u(ctrl, plant) -> control.StateSpace:
     Acl = np.vstack([np.hstack([A + B @ Dk @ M, B @ Ck]), np.hstack([Bk @ M, Ak])])
     Bcl = np.vstack([B @ Dk, Bk])
     Ccl = np.hstack([Dk @ M, Ck])
+    import control      # python-control costs a second of import: only here
     return control.ss(Acl, Bcl, Ccl, Dk)
 
 
@@ -612,6 +615,7 @@ def discrete_loop_at_input(ctrl, plant, T: float, method: str, j: int) -> contro
     others closed: the sampled loop of :func:`discrete_closed_loop` broken there."""
     Phi, Gam, Ak, Bk = _sampled_parts(ctrl, plant, T, method)
     Acl, Bcl, Ccl = _broken_at_input(Phi, Gam, plant.M, Ak, Bk, ctrl.C, ctrl.Dm, j)
+    import control      # python-control costs a second of import: only here
     return control.ss(Acl, Bcl, -Ccl, np.zeros((1, 1)), T)
 
 
@@ -623,6 +627,7 @@ def discrete_noise_to_u(ctrl, plant, T: float, method: str) -> control.StateSpac
     Acl = np.vstack([np.hstack([Phi + Gam @ Dk @ M, Gam @ Ck]), np.hstack([Bk @ M, Ak])])
     Bcl = np.vstack([Gam @ Dk, Bk])
     Ccl = np.hstack([Dk @ M, Ck])
+    import control      # python-control costs a second of import: only here
     return control.ss(Acl, Bcl, Ccl, Dk, T)
 
 
@@ -1342,4 +1347,5 @@ def state_space(design, which: str = "implemented") -> control.StateSpace:
     C = np.vstack([np.hstack([Cy, np.zeros((Cy.shape[0], ns))]),
                    np.hstack([ctrl.Dm @ p.M, ctrl.C])])
     Dm = np.vstack([np.zeros((Cy.shape[0], B.shape[1])), ctrl.Dr])
+    import control      # python-control costs a second of import: only here
     return control.ss(A, B, C, Dm)

@@ -294,14 +294,15 @@ def test_tanks_verify_ranges_map_with_the_time_unit(tanks):
     assert np.allclose(r2.meas, r1.meas, rtol=1e-12, atol=0)
 
 
-def test_mems_step_equivalence_passes_in_both_units(mems, tmp_path):
+def test_mems_step_equivalence_passes_in_both_units_and_precisions(mems, tmp_path):
     # the C against the reference on the box of its own units: the same verdict in SI
-    # (terms of 1e-29) and in um / pC / uA
+    # (terms of 1e-29) and in um / pC / uA, in double and in float
     from ude_design.codegen.clib import load_controller
     from ude_design.codegen.export import generate_library, write_library
     from ude_design.verify.host import VerifySettings, step_equivalence
     for u, (d, _st) in mems.items():
-        write_library(generate_library(d, "double"), tmp_path / u)
-        ctl = load_controller(tmp_path / u, cache_dir=tmp_path / "build")
-        r = step_equivalence(d, ctl, VerifySettings.from_table({"samples": 2000}, d.plant))
-        assert r.passed and r.samples == 2000, (u, r)
+        for prec in ("double", "float"):
+            write_library(generate_library(d, prec), tmp_path / u / prec)
+            ctl = load_controller(tmp_path / u / prec, cache_dir=tmp_path / "build")
+            r = step_equivalence(d, ctl, VerifySettings.from_table({"samples": 2000}, d.plant))
+            assert r.passed and r.samples == 2000, (u, prec, r)

@@ -389,12 +389,13 @@ def sampling_ranges(design, settings: VerifySettings | None = None) -> SamplingR
                 state[j] = RANGE_FACTORS["state"] * chains[i][k]
     d_states = set(getattr(c, "d_states", ()))
     init = c.init_expressions() if c.nstate else ()
+    meas_op = dict(zip(c.meas, [sp.Float(w) for w in operating_measurement(design)]))
     for j in range(c.nstate):
         if not math.isnan(state[j]):
             continue
         if j in d_states:
-            i = _d_output(c, j)
-            state[j] = RANGE_FACTORS["dhat"] * (dsc[i] if i is not None else max(dsc))
+            owner = _d_output(c, j)
+            state[j] = RANGE_FACTORS["dhat"] * (dsc[owner] if owner is not None else max(dsc))
             continue
         v = 0.0
         if j < len(init):
@@ -402,8 +403,7 @@ def sampling_ranges(design, settings: VerifySettings | None = None) -> SamplingR
             for k, sym in enumerate(c.meas):
                 if sym in e.free_symbols:
                     try:
-                        g = abs(float(sp.diff(e, sym).xreplace(
-                            dict(zip(c.meas, [sp.Float(w) for w in operating_measurement(design)])))))
+                        g = abs(float(sp.diff(e, sym).xreplace(meas_op)))
                     except (TypeError, ValueError):
                         g = 0.0
                     if math.isfinite(g):
@@ -415,10 +415,10 @@ def sampling_ranges(design, settings: VerifySettings | None = None) -> SamplingR
             return tuple(float(given) for _ in default)
         return tuple(factor * float(v) for v in default)
 
-    if settings.state_range is not None or settings.dhat_range is not None:
-        state = [(settings.dhat_range if j in d_states else settings.state_range)
-                 if (settings.dhat_range if j in d_states else settings.state_range) is not None
-                 else state[j] for j in range(c.nstate)]
+    for j in range(c.nstate):
+        given = settings.dhat_range if j in d_states else settings.state_range
+        if given is not None:
+            state[j] = float(given)
     return SamplingRanges(
         meas=pick(settings.meas_range, meas, RANGE_FACTORS["meas"]),
         state=tuple(float(v) for v in state),

@@ -19,9 +19,11 @@ step on the emulated Cortex-M4F (float library, QEMU; needs the arm toolchain).
 
 With ``--wing-rock`` the same for the paper's wing-rock design, simulated with the
 generated C on the nonlinear plant (a 10 deg setpoint step, and the roll-moment
-coefficient ``c1`` stepping from 5 to 10 at ``t = 2 s`` in the true plant).
+coefficient ``c1`` stepping from 5 to 10 at ``t = 2 s`` in the true plant). With
+``--state-gain`` the same for a plant beyond the paper whose input gain depends on
+the state (:data:`LINKAGE`: ``b(x) = k (2 + cos th)``, ``k`` stepping from 1 to 1.5).
 
-    python benchmarks/discrete_forms.py [--out FILE] [--wing-rock] [--instructions]
+    python benchmarks/discrete_forms.py [--out FILE] [--wing-rock] [--state-gain] [--instructions]
 """
 
 from __future__ import annotations
@@ -148,26 +150,74 @@ def wing_rock_rows(periods=PERIODS) -> list:
     each method: the sampled loop's poles and margins (nominal plant), and, simulated with
     the generated C on the nonlinear plant, the overshoot of a 10 deg setpoint step and the
     largest error after the roll-moment step ``c1: 5 -> 10`` at ``t = 2 s``."""
+    text = (ROOT / "examples" / "wing_rock.toml").read_text()
+    head = text[:text.index("[plant.true]")]
+    design_part = text[text.index("[design]"):text.index("[simulation]")]
+    body = head + WING_ROCK_TRUE + "\n" + design_part
+    return file_rows(body, {"initial_state": {"phi": 0.0, "p": 0.0}, "reference": "10*deg"},
+                     float(np.deg2rad(10.0)), periods)
+
+
+#: A plant beyond the paper whose input gain depends on the state: a pendulum driven
+#: through a linkage, ``th'' = -g sin(th) - c om + k (2 + cos(th)) u``, so ``b(x) = k (2 +
+#: cos th)``: 3 k at the operating point, 2.54 k at the 1 rad setpoint. The true plant's
+#: ``k`` steps from 1 to 1.5 at ``t = 2 s`` (the input gain 50 % above the model's).
+LINKAGE = """name = "linkage"
+description = "pendulum driven through a linkage: b(x) = k (2 + cos th)"
+
+[plant]
+states  = ["th", "om"]
+inputs  = ["u"]
+outputs = ["th"]
+operating_point = { th = 0.0, om = 0.0 }
+
+[plant.dynamics]
+th = "om"
+om = "-g*sin(th) - c*om + k*(2 + cos(th))*u"
+
+[plant.nominal]
+g = 9.81
+c = 0.5
+k = 1.0
+
+[plant.true]
+g = 9.81
+c = 0.5
+k = "1.25 + 0.25*tanh(500*(t - 2))"
+
+[design]
+structure = "observer_iol_eso"
+outer = { poles = [-10.0, -10.0] }
+observer = { bandwidth = 100.0 }
+sample_time = 0.001
+"""
+
+
+def linkage_rows(periods=PERIODS) -> list:
+    """:data:`LINKAGE` with each method (ESO at 100 rad/s, outer -10 x 2): the sampled
+    loop's poles and margins (nominal plant at the operating point), and, simulated with
+    the generated C on the nonlinear plant, the overshoot of a 1 rad setpoint step and the
+    largest error after the input-gain step at ``t = 2 s``."""
+    return file_rows(LINKAGE, {"initial_state": {"th": 0.0, "om": 0.0}, "reference": "1.0"},
+                     1.0, periods)
+
+
+def file_rows(body: str, scenario: dict, ref: float, periods=PERIODS) -> list:
+    """The rows of :func:`wing_rock_rows` for the plant file ``body``: each method at each
+    sample time; the step ``scenario`` (4 s, the true plant) simulated with the generated C."""
     import tempfile
     from ude_design.design.load import design_of
     from ude_design.design.stability import analyze_stability, s_plane
     from ude_design.model.plantfile import load_plant_file
     from ude_design.sim.scenario import scenario_from_table
     from ude_design.sim.simulate import simulate
-    text = (ROOT / "examples" / "wing_rock.toml").read_text()
-    head = text[:text.index("[plant.true]")]
-    design_part = text[text.index("[design]"):text.index("[simulation]")]
-    body = head + WING_ROCK_TRUE + "\n" + design_part
     rows = []
-    with tempfile.TemporaryDirectory(prefix="ude_forms_wr_") as tmp:
-        path = Path(tmp) / "wing_rock_step.toml"
+    with tempfile.TemporaryDirectory(prefix="ude_forms_file_") as tmp:
+        path = Path(tmp) / "plant.toml"
         path.write_text(body)
         pf = load_plant_file(path)
         sc = scenario_from_table({"duration": 4.0, "plant": "true", "substeps": 4,
-                                  "initial_state": {"phi": 0.0, "p": 0.0},
-                                  "reference": "10*deg", "reference_derivatives": "zero"},
-                                 pf.plant)
-        ref = float(np.deg2rad(10.0))
+                                  "reference_derivatives": "zero", **scenario}, pf.plant)
         for T in periods:
             for method, form in ROWS:
                 with warnings.catch_warnings():
@@ -181,9 +231,10 @@ def wing_rock_rows(periods=PERIODS) -> list:
                      "stable": bool(np.max(np.abs(z)) < 1.0), "gain_margin_db": None,
                      "phase_margin_deg": None, "overshoot": None, "disturbance_error": None}
                 if r["stable"]:
-                    mg = _margins_sampled(st.matrices["controller_nominal"],
-                                          st.matrices["plant_nominal"], T, d.discretization)
-                    res = simulate(d, sc)
+                    mg = st.margins            # the sampled loop's (the headline margins)
+                    with warnings.catch_warnings():
+                        warnings.simplefilter("ignore")
+                        res = simulate(d, sc)
                     y, t = res.y[:res.completed, 0], res.t[:res.completed]
                     if not res.diverged:
                         r.update(overshoot=max(0.0, float(y[t < 2.0].max() - ref) / ref),
@@ -225,6 +276,8 @@ def main() -> int:
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "discrete_forms.json"))
     ap.add_argument("--wing-rock", action="store_true",
                     help="also the paper's wing-rock design (simulated with the generated C)")
+    ap.add_argument("--state-gain", action="store_true",
+                    help="also a plant whose b(x) depends on the state (simulated with the C)")
     ap.add_argument("--instructions", action="store_true",
                     help="count instructions per step on the emulated M4F (arm toolchain)")
     args = ap.parse_args()
@@ -238,6 +291,12 @@ def main() -> int:
         _print(wr, "wing-rock, the paper's design (observer -100 x 2, tau = 0.01, outer ts = 2 s, "
                "zeta = 0.8); simulated: 10 deg step, c1 5 -> 10 at t = 2 s")
         result["wing_rock"] = wr
+    if args.state_gain:
+        lk = linkage_rows()
+        print()
+        _print(lk, "linkage pendulum, b(x) = k (2 + cos th), observer_iol_eso at 100 rad/s, outer "
+               "-10 x 2; simulated: 1 rad step, k 1 -> 1.5 at t = 2 s")
+        result["state_dependent_b"] = lk
     if args.instructions:
         result["instructions_T_1ms"] = instructions(0.001)
         ins = result["instructions_T_1ms"]

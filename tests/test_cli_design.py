@@ -103,6 +103,30 @@ def test_json_values_wing_rock(wr_json):
     assert m["gain_db"] > 0 and 0 < m["phase_deg"] < 90 and m["delay_s"] > 0
     assert m["peak_sensitivity"] >= 1 and m["noise_gain"] > 0
     assert out["sample_time"] == 0.001 and out["discretization"] == "euler"
+    # the headline margins are the sampled loop's, the continuous ones beside them
+    assert m["loop"] == "sampled" and m["method"] == "euler" and m["defined"] is True
+    assert m["computation_delay"] == 0 and m["sample_time"] == 0.001
+    mc = out["margins_continuous"]
+    assert mc["loop"] == "continuous" and mc["gain_db"] > m["gain_db"]
+
+
+def test_unstable_loop_has_no_margins(capsys):
+    """Wing-rock with the observer at -50 (Fig. 5): s^3 + 100 s^2 + 2500 s + 255038.5 fails
+    Routh-Hurwitz (100 * 2500 < 255038.5), so the loop is unstable, continuous and sampled:
+    no margins, "unstable: margins are not defined", in the text and in --json."""
+    assert 100 * 2500 < 255038.5
+    out = run_json(capsys, "wing-rock", "--observer-poles=-50,-50")
+    assert out["stable"]["implemented_nominal_plant"] is False
+    assert out["stable"]["discrete_nominal_plant"] is False
+    for key in ("margins", "margins_continuous"):
+        m = out[key]
+        assert m["defined"] is False and m["reason"] == "unstable: margins are not defined"
+        assert not {"gain_db", "phase_deg", "delay_s", "peak_sensitivity", "noise_gain"} & set(m)
+    code, text, _ = run(capsys, "design", "wing-rock", "--observer-poles=-50,-50")
+    line = [ln for ln in text.splitlines() if ln.startswith("margins at the plant input")][0]
+    assert line.endswith(": unstable: margins are not defined")
+    assert "beside them, the continuous loop's: unstable: margins are not defined" in text
+    assert " dB" not in line
 
 
 def test_observer_poles_override(capsys):

@@ -276,7 +276,8 @@ def test_loop_of_a_double_integrator_by_hand(tmp_path):
     assert [p for p, _ in mg.phase_margins] == [pytest.approx(pm, rel=1e-6)]
     assert [w for _, w in mg.phase_margins] == [pytest.approx(wc, rel=1e-6)]
     assert mg.gain_margins == () and mg.delay_margin == pytest.approx(math.radians(pm) / wc, rel=1e-6)
-    assert st.margins["gain_db"] is None and st.margins["phase_deg"] == pytest.approx(pm, rel=1e-6)
+    mc = st.margins_continuous             # the figure is the continuous loop's
+    assert mc["gain_db"] is None and mc["phase_deg"] == pytest.approx(pm, rel=1e-6)
     w = np.logspace(-2, 4, 200001)
     s = 1j * w
     S = np.abs(s * s / (s * s + 8 * s + 25))
@@ -304,14 +305,14 @@ def test_loop_of_a_double_integrator_by_hand(tmp_path):
 def test_loop_of_the_paper_design_marks_its_margins(wr):
     d, st = wr
     fig, mg = frequency.draw_loop(d, st, 0)
-    # the same break as the verdict's margins
+    # the same break as the continuous loop's margins (the figure's loop)
     rise = [g for g, _ in mg.gain_margins if g > 0]
     fall = [-g for g, _ in mg.gain_margins if g < 0]
-    assert min(rise) == pytest.approx(st.margins["gain_db"], rel=1e-9)
-    assert min(fall) == pytest.approx(st.margins["gain_reduction_db"], rel=1e-9)
-    assert mg.smallest_phase_margin()[0] == pytest.approx(st.margins["phase_deg"], rel=1e-9)
-    assert mg.delay_margin == pytest.approx(st.margins["delay_s"], rel=1e-9)
-    assert mg.peak_sensitivity[0] == pytest.approx(st.margins["peak_sensitivity"], rel=1e-3)
+    assert min(rise) == pytest.approx(st.margins_continuous["gain_db"], rel=1e-9)
+    assert min(fall) == pytest.approx(st.margins_continuous["gain_reduction_db"], rel=1e-9)
+    assert mg.smallest_phase_margin()[0] == pytest.approx(st.margins_continuous["phase_deg"], rel=1e-9)
+    assert mg.delay_margin == pytest.approx(st.margins_continuous["delay_s"], rel=1e-9)
+    assert mg.peak_sensitivity[0] == pytest.approx(st.margins_continuous["peak_sensitivity"], rel=1e-3)
     # gain may rise by 5.8 dB and fall by ~39 dB: two bars, from |L| to 0 dB
     ax_mag = fig.axes[0]
     bars = [ln for ln in ax_mag.get_lines() if ln.get_linewidth() == 2.0]
@@ -328,7 +329,7 @@ def test_loop_of_the_paper_design_marks_its_margins(wr):
     on_curve = np.interp(np.log10(wgc), np.log10(curve.get_xdata()), curve.get_ydata())
     y = np.asarray(bar.get_ydata())
     assert y[1] == pytest.approx(on_curve, abs=0.05) and (y[0] - 180) % 360 == pytest.approx(0)
-    assert y[1] - y[0] == pytest.approx(st.margins["phase_deg"], rel=1e-9)
+    assert y[1] - y[0] == pytest.approx(st.margins_continuous["phase_deg"], rel=1e-9)
     # open loop: the plant's own unstable pair, encircled twice counter-clockwise
     poles = np.roots([1.0, -C3, -C2])
     assert all(p.real > 0 for p in poles)

@@ -123,7 +123,11 @@ def test_compare_wing_rock(tmp_path, capsys):
     for key in ("max_abs_error_after_transient", "rms_error", "peak_abs_u", "rms_d_error", "noise_gain"):
         assert impl[key] == pytest.approx(eso[key], rel=1e-9), key
         assert paper[key] is not None and tdc[key] is not None
-    assert tdc["margins"]["sampled_loop"] is True and paper["margins"]["sampled_loop"] is False
+    # the headline margins are the sampled loop's for every row; the continuous loop's
+    # beside them where one exists (not for iol_tdc, a discrete-time scheme)
+    assert tdc["margins"]["loop"] == paper["margins"]["loop"] == "sampled"
+    assert paper["margins"]["method"] == "euler" and tdc["margins"]["method"] == "euler"
+    assert "margins_continuous" not in tdc and paper["margins_continuous"]["loop"] == "continuous"
     assert all(r["instructions_per_step"] is None and r["text_bytes"] is None for r in rows)
     assert any("not measured (--no-target)" in n for n in body["notes"])
     assert any("observer_iol_udem (implemented) and observer_iol_eso (bandwidth) have the same "

@@ -151,8 +151,14 @@ def test_report_tables_show_every_set_and_the_margins(report, files):
     for key in st.stable:
         assert SET_LABELS[key] in section, key
     assert "### Margins at the plant input" in section
-    phase = st.margins["phase_deg"]
-    assert re.search(rf"\| main \| inf \| inf \| {phase:.3g} deg \|", section)
+    def db(v):
+        return "inf" if v is None else f"{v:.3g} dB"
+    m, mc = st.margins, st.margins_continuous
+    # the sampled loop's row first (its method and form named), the continuous one beside it
+    assert re.search(rf"\| main \| sampled \({d.discretization}, T = [^|]*\) \| "
+                     rf"{re.escape(db(m['gain_db']))} \| {re.escape(db(m['gain_reduction_db']))} \| "
+                     rf"{m['phase_deg']:.3g} deg \|", section)
+    assert re.search(rf"\|  \| continuous \| inf \| inf \| {mc['phase_deg']:.3g} deg \|", section)
 
 
 @pytest.mark.slow

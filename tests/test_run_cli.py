@@ -81,9 +81,14 @@ def test_run_stdout_summarises(run_out):
     assert re.search(r"eq\. 37 \(paper\):\s+-100, -100, -100, -2-1\.5j, -2\+1\.5j", text)
     assert re.search(r"verification: host double pass, float pass", text)
     assert "FAIL" not in text
-    # the paper's design is fragile (5.8 dB, 20 deg, damping 0.16): WARN, exit 0
+    # the paper's design is fragile (sampled at 1 ms: 4.6 dB, 17.8 deg, damping 0.14;
+    # continuous 5.8 dB, 20 deg): WARN, exit 0; the sampled margins lead, the
+    # continuous ones beside them (both derived independently in test_stability)
     assert re.search(r"^verdict: WARN$", text, re.M)
-    assert re.search(r"gain margin \(loop gain may rise by\) 5\.76 dB is under 6 dB", text)
+    assert re.search(r"gain margin \(loop gain may rise by\) 4\.6 dB is under 6 dB", text)
+    assert re.search(r"margins at the plant input, sampled loop \(euler, T = 0\.001 s, predictive "
+                     r"form, no computation delay\): gain 4\.605 dB", text)
+    assert re.search(r"beside them, the continuous loop's: gain 5\.763 dB", text)
     assert "implemented_poles = [-100.0, -100.0, -100.0]" in text
     assert "files:" in text and str(out) in text
     for name in ("report.md", "design.json", "metrics.json", "verification.json"):

@@ -873,25 +873,25 @@ def test_margins_iol_by_hand(structures):
     # 0.765/4.765 < k < 26.7/20.45; the limit nearer 0 dB is the upper one
     k_hi, k_lo = 26.7 / 20.45, 0.765 / 4.765
     assert abs(math.log(k_hi)) < abs(math.log(k_lo))
-    assert st.margins["gain_db"] == pytest.approx(20 * math.log10(k_hi), rel=1e-6)
+    assert st.margins_continuous["gain_db"] == pytest.approx(20 * math.log10(k_hi), rel=1e-6)
     # gain crossovers: w^4 - 75.52 w^2 + 294.6875 = 0 -> w = 2.0317, 8.4494
     wc = np.sqrt(np.roots([1, -(2 * 26.7 + 4.765 ** 2 - 0.765 ** 2), 26.7 ** 2 - 20.45 ** 2]))
     assert sorted(crossovers(Lfun, np.logspace(-1, 2, 3001))) == pytest.approx(sorted(wc), rel=1e-9)
     pm = np.remainder(np.degrees(np.angle(Lfun(wc))), 360) - 180
     # the phase margin reported is that of the crossover with the smallest |PM| (-21.4 deg
     # at 2.03 rad/s: the loop is stable, the open loop has poles at 0.38 +- 5.15j)
-    assert st.margins["phase_deg"] == pytest.approx(pm[np.argmin(np.abs(pm))], rel=1e-6)
+    assert st.margins_continuous["phase_deg"] == pytest.approx(pm[np.argmin(np.abs(pm))], rel=1e-6)
     # delay margin: the smallest delay that rotates a crossover onto -1: (PM mod 360)/wc,
     # here 108.7 deg at 8.45 rad/s = 0.2245 s (not -21.4 deg/2.03 rad/s < 0)
     delays = np.radians(np.remainder(pm, 360)) / wc
     theta = float(np.min(delays))
-    assert st.margins["delay_s"] == pytest.approx(theta, rel=1e-6)
-    assert st.margins["delay_s"] > 0
+    assert st.margins_continuous["delay_s"] == pytest.approx(theta, rel=1e-6)
+    assert st.margins_continuous["delay_s"] > 0
     w_at = wc[np.argmin(delays)]
     assert abs(1 + Lfun(np.array([w_at]))[0] * np.exp(-1j * w_at * theta)) < 1e-9
     # sensitivity peak on a fine grid
     w = np.logspace(-3, 3, 60001)
-    assert st.margins["peak_sensitivity"] == pytest.approx(np.max(np.abs(1 / (1 + Lfun(w)))), rel=2e-3)
+    assert st.margins_continuous["peak_sensitivity"] == pytest.approx(np.max(np.abs(1 / (1 + Lfun(w)))), rel=2e-3)
 
 
 def test_margins_iol_udem_gain_margin_by_routh(structures):
@@ -913,9 +913,9 @@ def test_margins_iol_udem_gain_margin_by_routh(structures):
     assert k_lo == pytest.approx(0.009103, rel=1e-3)
     # the loop gain may fall to k_lo (a reduction margin); no root above 1: it may rise freely
     assert not any(abs(r.imag) < 1e-12 and r.real > 1 for r in q.roots)
-    assert st.margins["gain_reduction_db"] == pytest.approx(-20 * math.log10(k_lo), rel=1e-6)
-    assert st.margins["gain_db"] is None
-    assert 0 < st.margins["delay_s"] and 0 < st.margins["phase_deg"] < 180
+    assert st.margins_continuous["gain_reduction_db"] == pytest.approx(-20 * math.log10(k_lo), rel=1e-6)
+    assert st.margins_continuous["gain_db"] is None
+    assert 0 < st.margins_continuous["delay_s"] and 0 < st.margins_continuous["phase_deg"] < 180
 
 
 def test_margins_observer_loop_built_here(wr, wr_ctrl):
@@ -939,20 +939,20 @@ def test_margins_observer_loop_built_here(wr, wr_ctrl):
     k_hi, k_lo = edge(1.0, 100.0), edge(1.0, 1e-4)
     assert not stable(k_hi * 1.01) and not stable(k_lo / 1.01)
     k = k_hi if abs(math.log(k_hi)) < abs(math.log(k_lo)) else k_lo
-    assert st.margins["gain_db"] == pytest.approx(20 * math.log10(k), rel=1e-5)
+    assert st.margins_continuous["gain_db"] == pytest.approx(20 * math.log10(k), rel=1e-5)
     # phase and delay margins from my own crossover search
     wcs = np.array(crossovers(Lfun, np.logspace(-2, 5, 7001)))
     pm = np.remainder(np.degrees(np.angle(Lfun(wcs))), 360) - 180
-    assert st.margins["phase_deg"] == pytest.approx(pm[np.argmin(np.abs(pm))], rel=1e-5)
+    assert st.margins_continuous["phase_deg"] == pytest.approx(pm[np.argmin(np.abs(pm))], rel=1e-5)
     delays = np.radians(np.remainder(pm, 360)) / wcs
-    assert st.margins["delay_s"] == pytest.approx(np.min(delays), rel=1e-5)
+    assert st.margins_continuous["delay_s"] == pytest.approx(np.min(delays), rel=1e-5)
     # sensitivity peak and the noise gain |K/(1 + L)| (y-noise to u), on a fine grid
     w = np.logspace(-3, 6, 45001)
     Lw, Kw = freq_loop(A, B, C, wr_ctrl, w)
-    assert st.margins["peak_sensitivity"] == pytest.approx(np.max(np.abs(1 / (1 + Lw))), rel=5e-3)
-    assert st.margins["peak_complementary_sensitivity"] == pytest.approx(
+    assert st.margins_continuous["peak_sensitivity"] == pytest.approx(np.max(np.abs(1 / (1 + Lw))), rel=5e-3)
+    assert st.margins_continuous["peak_complementary_sensitivity"] == pytest.approx(
         np.max(np.abs(Lw / (1 + Lw))), rel=5e-3)
-    assert st.margins["noise_gain"] == pytest.approx(np.max(np.abs(Kw / (1 + Lw))), rel=5e-3)
+    assert st.margins_continuous["noise_gain"] == pytest.approx(np.max(np.abs(Kw / (1 + Lw))), rel=5e-3)
     # and python-control on my loop agrees about the margins
     sysL = control.ss(np.vstack([np.hstack([A, np.zeros((2, 3))]),
                                  np.hstack([By @ C, Ac + Bu @ Kc])]),
@@ -960,8 +960,84 @@ def test_margins_observer_loop_built_here(wr, wr_ctrl):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         gm, pmc, _, _, _, _ = control.stability_margins(sysL)
-    assert 20 * math.log10(gm) == pytest.approx(st.margins["gain_db"], rel=1e-5)
-    assert pmc == pytest.approx(st.margins["phase_deg"], rel=1e-5)
+    assert 20 * math.log10(gm) == pytest.approx(st.margins_continuous["gain_db"], rel=1e-5)
+    assert pmc == pytest.approx(st.margins_continuous["phase_deg"], rel=1e-5)
+
+
+def _unit_circle_crossings(Lz, T, w):
+    """Gain crossovers of a sampled loop ``Lz(w) = L(e^(j w T))`` on the grid ``w``, refined."""
+    mag = np.abs(Lz(w)) - 1
+    idx = np.where(np.diff(np.sign(mag)))[0]
+    return [brentq(lambda x: abs(Lz(np.array([x]))[0]) - 1, w[i], w[i + 1], xtol=1e-13)
+            for i in idx]
+
+
+def test_headline_margins_are_the_sampled_loops(wr, wr_ctrl):
+    """Wing-rock (euler, T = 1 ms): the headline margins are those of the sampled loop,
+    about 4.6 dB and 17.8 deg (the continuous loop's, 5.8 dB and 20 deg, beside them).
+    The loop is built here: the plant sampled by ZOH (scipy's expm), the controller by my
+    Euler step, broken at the plant input; the gain margin from the sampled loop's
+    eigenvalues (plant input scaled by k), the phase and delay margins from my own
+    crossing search on the unit circle, and python-control's margins of my loop."""
+    d, st = wr
+    assert d.discretization == "euler" and d.sample_time == 1e-3
+    T = d.sample_time
+    A, B, C = ude_form_plant([A_WR], [[C6]])
+    Ac, By, Bu, Kc = wr_ctrl
+
+    def stable(k):
+        return rho(my_discrete_loop(A, B * k, C, wr_ctrl, T, "euler")) < 1
+    assert stable(1.0)
+
+    def edge(a, b):
+        for _ in range(60):
+            mid = math.sqrt(a * b)
+            a, b = (mid, b) if stable(mid) else (a, mid)
+        return a
+    k_hi = edge(1.0, 100.0)
+    m = st.margins
+    assert m["loop"] == "sampled" and m["method"] == "euler" and m["defined"]
+    assert m["gain_db"] == pytest.approx(20 * math.log10(k_hi), abs=1e-6)
+    assert m["gain_db"] == pytest.approx(4.6, abs=0.05)
+    # L(z) = -K(z) P(z): P the ZOH plant, K the Euler controller (u_applied = u inside)
+    n = A.shape[0]
+    E = scipy.linalg.expm(np.block([[A * T, B * T], [np.zeros((1, n + 1))]]))
+    Phi, Gam = E[:n, :n], E[:n, n:]
+    Ad, Bd = controller_step(Ac, T, "euler")
+    Ak = Ad + Bd @ Bu @ Kc
+
+    def Lz(w):
+        z = np.exp(1j * np.asarray(w, float) * T)
+        out = []
+        for zk in z:
+            P = (C @ np.linalg.solve(zk * np.eye(n) - Phi, Gam))[0, 0]
+            K = (Kc @ np.linalg.solve(zk * np.eye(Ak.shape[0]) - Ak, Bd @ By))[0, 0]
+            out.append(-K * P)
+        return np.array(out)
+    wcs = np.array(_unit_circle_crossings(Lz, T, np.logspace(-2, np.log10(np.pi / T), 6001)))
+    pm = np.remainder(np.degrees(np.angle(Lz(wcs))), 360) - 180
+    assert m["phase_deg"] == pytest.approx(pm[np.argmin(np.abs(pm))], abs=1e-6)
+    assert m["phase_deg"] == pytest.approx(17.8, abs=0.05)
+    delays = np.radians(np.remainder(pm, 360)) / wcs
+    assert m["delay_s"] == pytest.approx(np.min(delays), rel=1e-6)
+    # python-control on my sampled loop
+    sysL = control.ss(np.vstack([np.hstack([Phi, np.zeros((n, Ak.shape[0]))]),
+                                 np.hstack([Bd @ By @ C, Ak])]),
+                      np.vstack([Gam, np.zeros((Ak.shape[0], 1))]),
+                      np.hstack([np.zeros((1, n)), -Kc]), 0, T)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        gm, pmc, _, _, _, _ = control.stability_margins(sysL)
+    # (its discrete crossings come from polynomial roots: 1e-5 deg)
+    assert 20 * math.log10(gm) == pytest.approx(m["gain_db"], abs=1e-5)
+    assert pmc == pytest.approx(m["phase_deg"], abs=1e-5)
+    # the continuous loop's, beside them
+    mc = st.margins_continuous
+    assert mc["loop"] == "continuous" and 5.7 < mc["gain_db"] < 5.8 and 19.9 < mc["phase_deg"] < 20.1
+    # the checks judge the sampled margins
+    by = {c["name"]: c for c in st.checks}
+    assert by["gain_margin_db"]["value"] == m["gain_db"]
+    assert by["phase_margin_deg"]["value"] == m["phase_deg"]
 
 
 # ============================================================ python-control
@@ -1000,17 +1076,17 @@ def test_to_dict_is_json_ready(wr):
 
 def test_sampled_margins_warn_near_the_largest_stable_sample_time(tmp_path):
     """The inverted pendulum at T = 0.0145 s (94 % of its largest stable Euler T): the
-    continuous margins pass (14 dB), the sampled loop's do not. The sampled gain margin
-    is checked by a second method: the smallest factor k > 1 on the plant input that
-    makes my sampled loop unstable, 20 log10 k."""
+    continuous margins pass (14 dB), the sampled loop's do not, and the checks judge the
+    sampled ones. The sampled gain margin is checked by a second method: the smallest
+    factor k > 1 on the plant input that makes my sampled loop unstable, 20 log10 k."""
     d0, st0, (A, B, C, ctrl) = _pend_up_loop(tmp_path)
-    assert not any(c["name"].startswith("sampled_") for c in st0.checks)   # at T = 2 ms
+    assert all(c["passed"] for c in st0.checks if "margin" in c["name"])   # at T = 2 ms
     T = 0.0145
     _, d, st = load_design(str(tmp_path / "pend_up.toml"), sample_time=T)
+    assert st.margins_continuous["gain_db"] >= 6 and abs(st.margins_continuous["phase_deg"]) >= 30
     by = {c["name"]: c for c in st.checks}
-    assert by["gain_margin_db"]["passed"] and by["phase_margin_deg"]["passed"]
-    sg = by["sampled_gain_margin_db"]
-    assert not sg["passed"] and "sampled loop at T = 0.0145 s" in sg["message"]
+    sg = by["gain_margin_db"]
+    assert not sg["passed"] and sg["value"] == st.margins["gain_db"]
     assert st.verdict()[0] == "WARN"
     assert rho(my_discrete_loop(A, B, C, ctrl, T, d.discretization)) < 1
     lo, hi = 1.0, 4.0
@@ -1021,7 +1097,7 @@ def test_sampled_margins_warn_near_the_largest_stable_sample_time(tmp_path):
             lo = mid
         else:
             hi = mid
-    assert sg["value"] == pytest.approx(20 * math.log10(lo), abs=0.05)
+    assert sg["value"] == pytest.approx(20 * math.log10(lo), abs=1e-6)
 
 
 # ---------- "the eigenvalues move": a repeated pole is not a move

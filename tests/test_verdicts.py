@@ -321,17 +321,54 @@ def _rising_gain_limit(st, lo=1.0, hi=100.0):
     return lo
 
 
+def _sampled_loop(st, T, k=1.0):
+    """The sampled loop of an Euler design built here (plant input scaled by ``k``)."""
+    import scipy.linalg
+    c = st.matrices["controller_nominal"]
+    p = st.matrices["plant_nominal"]
+    n, nu = p.B.shape
+    ns = c.A.shape[0]
+    E = scipy.linalg.expm(np.block([[p.A * T, k * p.B * T], [np.zeros((nu, n + nu))]]))
+    Phi, Gam = E[:n, :n], E[:n, n:]
+    Ak = np.eye(ns) + T * (c.A + c.Bu @ c.C)
+    Bk = T * (c.Bm + c.Bu @ c.Dm)
+    return np.block([[Phi + Gam @ c.Dm @ p.M, Gam @ c.C], [Bk @ p.M, Ak]])
+
+
+def _rising_gain_limit_sampled(st, T, lo=1.0, hi=100.0):
+    """As :func:`_rising_gain_limit` for the sampled loop of an Euler design, built here:
+    the plant by ZOH (scipy's expm of the augmented matrix), the controller
+    ``s' = A s + B_m y + B_u u`` (``u_applied = u``) by the Euler step, ``u_k = C s_k +
+    D_m y_k`` held; stable when every eigenvalue is inside the unit circle."""
+    def stable(k):
+        return np.max(np.abs(np.linalg.eigvals(_sampled_loop(st, T, k)))) < 1
+    assert stable(lo)
+    if stable(hi):
+        return math.inf
+    for _ in range(60):
+        mid = math.sqrt(lo * hi)
+        lo, hi = (mid, hi) if stable(mid) else (lo, mid)
+    return lo
+
+
 @pytest.mark.slow
 def test_dc_motor_design_is_fragile_and_the_check_says_so():
     _, d, st = example("dc_motor.toml")
     k = _rising_gain_limit(st)
-    assert st.margins["gain_db"] == pytest.approx(20 * math.log10(k), abs=1e-3)
+    assert st.margins_continuous["gain_db"] == pytest.approx(20 * math.log10(k), abs=1e-3)
+    assert d.discretization == "euler"
+    ks = _rising_gain_limit_sampled(st, d.sample_time)
+    assert st.margins["gain_db"] == pytest.approx(20 * math.log10(ks), abs=1e-3)
     assert st.margins["gain_db"] < 1.0
     level, reasons = st.verdict()
     assert level == "WARN"
     failing = {c["name"] for c in st.checks if not c["passed"]}
     assert {"gain_margin_db", "phase_margin_deg", "min_damping"} <= failing
-    assert any("damping" in r and "0.0193" in r for r in reasons)
+    # the damping of the sampled loop's eigenvalues mapped back by ln z / T
+    sv = np.log(np.linalg.eigvals(_sampled_loop(st, d.sample_time)).astype(complex)) / d.sample_time
+    zeta = min(-v.real / abs(v) for v in sv if abs(v.imag) > 1e-9 * abs(v))
+    assert zeta < 0.05
+    assert any("damping" in r and f"{zeta:.3g}" in r for r in reasons)
     # the remedy: the implemented estimator at -200 x4, with its own margins
     assert st.remedy["observer"] == {"implemented_poles": [-200.0] * 4}
     assert st.remedy["margins"]["gain_db"] > 10 and st.remedy["margins"]["phase_deg"] > 40
@@ -343,20 +380,27 @@ def test_dc_motor_design_is_fragile_and_the_check_says_so():
     Po = np.poly(Ap - np.outer(L, [1, 0, 0]))
     eso = np.polyadd(np.polymul([1, 0], Po), [L[2] / d2.tau[0]])
     assert eso == pytest.approx(np.poly([-200.0] * 4), rel=1e-9)
-    assert st2.margins["gain_db"] == pytest.approx(20 * math.log10(_rising_gain_limit(st2)), abs=1e-3)
+    assert st2.margins["gain_db"] == pytest.approx(
+        20 * math.log10(_rising_gain_limit_sampled(st2, d2.sample_time)), abs=1e-3)
     assert st2.margins["gain_db"] == pytest.approx(st.remedy["margins"]["gain_db"], rel=1e-9)
     assert all(c["passed"] for c in st2.checks)
 
 
 def test_paper_wing_rock_design_warns_with_the_papers_numbers():
     _, d, st = example("wing_rock.toml")
-    assert st.margins["gain_db"] == pytest.approx(20 * math.log10(_rising_gain_limit(st)), abs=1e-3)
-    assert 5.7 < st.margins["gain_db"] < 5.8 and 19.9 < st.margins["phase_deg"] < 20.1
+    # the headline margins: the sampled loop's (euler, T = 1 ms), about 4.6 dB and 17.8 deg
+    assert st.margins["gain_db"] == pytest.approx(
+        20 * math.log10(_rising_gain_limit_sampled(st, d.sample_time)), abs=1e-3)
+    assert 4.55 < st.margins["gain_db"] < 4.65 and 17.75 < st.margins["phase_deg"] < 17.85
+    # the continuous loop's beside them: the paper's 5.8 dB and 20 deg
+    mc = st.margins_continuous
+    assert mc["gain_db"] == pytest.approx(20 * math.log10(_rising_gain_limit(st)), abs=1e-3)
+    assert 5.7 < mc["gain_db"] < 5.8 and 19.9 < mc["phase_deg"] < 20.1
     level, _ = st.verdict()
     assert level == "WARN"
     r = st.remedy
     assert r["observer"] == {"implemented_poles": [-100.0] * 3}
-    assert r["margins"]["gain_db"] > 18 and r["margins"]["phase_deg"] > 60
+    assert r["margins"]["gain_db"] > 16 and r["margins"]["phase_deg"] > 60   # sampled (18.9 dB continuous)
 
 
 @pytest.mark.parametrize("name", ["dc_motor.toml", "srv02.toml", "arm_friction.toml", "two_tanks.toml",
@@ -376,15 +420,21 @@ def test_default_design_is_not_fragile(name):
 
 
 def test_gain_margin_is_inf_without_a_crossing():
-    _, d, st = example("integrator.toml")
-    assert st.margins["gain_db"] is None and st.margins["gain_reduction_db"] is None
+    _, d, st = example("integrator.toml", discretization="euler")
+    mc = st.margins_continuous
+    assert mc["gain_db"] is None and mc["gain_reduction_db"] is None
     assert _rising_gain_limit(st, hi=1e4) == math.inf
+    # the sampled loop has a finite one (the hold's phase lag crosses -180 deg by pi/T)
+    ks = _rising_gain_limit_sampled(st, d.sample_time, hi=1e4)
+    assert math.isfinite(ks)
+    assert st.margins["gain_db"] == pytest.approx(20 * math.log10(ks), abs=1e-3)
 
 
 @pytest.mark.parametrize("gain_db", [4.5, 5.0])
 def test_checks_table_sets_the_thresholds(gain_db):
-    """Wing rock: continuous gain margin 5.76 dB, the sampled loop's at T = 1 ms 4.6 dB.
-    With 4.5 dB every check passes; with 5 dB only the sampled gain margin fails."""
+    """Wing rock: the checks judge the sampled loop's margins (gain 4.6 dB at T = 1 ms;
+    the continuous loop's 5.76 dB). With 4.5 dB every check passes; with 5 dB the gain
+    margin fails."""
     pf = load_plant_file(EXAMPLES / "wing_rock.toml")
     table = {**pf.design, "checks": {"gain_margin_db": gain_db, "phase_margin_deg": 15.0,
                                      "min_damping": 0.1}}
@@ -395,7 +445,7 @@ def test_checks_table_sets_the_thresholds(gain_db):
     if gain_db < 4.6:
         assert failed == [] and st.verdict()[0] == "PASS"
     else:
-        assert failed == ["sampled_gain_margin_db"] and st.verdict()[0] == "WARN"
+        assert failed == ["gain_margin_db"] and st.verdict()[0] == "WARN"
 
 
 # ------------------------------------------------------------------ the run's verdict

@@ -27,7 +27,8 @@ cases with the generated C (double) in the loop; cases that set their own
 structure or estimator (``structure``, ``observer_poles``, ``implemented_poles``,
 ``tau``) are skipped. Per row: the tracking metrics of :mod:`ude_design.sim.metrics`
 (of the top-level scenario, and per case), the noise gain and margins of the
-stability analysis (nominal-plant loop; the sampled loop for ``iol_tdc``), the
+stability analysis (the sampled nominal-plant loop; the continuous loop's margins
+beside them where a continuous loop exists), the
 linear verdict, and on the Cortex-M4F (float, ``-Os``, when ``arm-none-eabi-gcc``
 and QEMU are installed) the ``.text`` bytes of ``init`` + ``step`` and the
 instructions per step (mean and max of a 1000-sample replay of the top-level
@@ -335,9 +336,9 @@ def row_dict(row: CompareRow) -> dict:
     out.update({
         "verdict": main.get("verdict"),
         "noise_gain": _fin(mg.get("noise_gain")),
-        "margins": {"gain_db": mg.get("gain_db"), "gain_reduction_db": mg.get("gain_reduction_db"),
-                    "phase_deg": mg.get("phase_deg"), "delay_s": mg.get("delay_s"),
-                    "sampled_loop": bool(st.matrices.get("sampled_only"))},
+        "margins": _margin_row(mg),
+        **({} if st.margins_continuous is None else
+           {"margins_continuous": _margin_row(st.margins_continuous)}),
         "linear_verdict": level, "linear_reasons": reasons,
         "text_bytes": row.text_bytes,
         "instructions_per_step": row.instructions_per_step,
@@ -346,6 +347,34 @@ def row_dict(row: CompareRow) -> dict:
         "cases": [dict(c) for c in row.cases],
     })
     return out
+
+
+def _margin_row(mg: dict) -> dict:
+    """The margins of one row: the loop they belong to (its method, form and delay when
+    sampled), whether they are defined (an unstable loop has none) and the four margins."""
+    out = {k: mg[k] for k in ("loop", "method", "observer_form", "computation_delay",
+                              "sample_time", "defined", "reason") if k in mg}
+    if mg.get("defined", True):
+        out.update({k: mg.get(k) for k in ("gain_db", "gain_reduction_db", "phase_deg", "delay_s")})
+    return out
+
+
+def _m(mg: dict, key: str, fmt: str = ".3g") -> str:
+    """One margin for the table: ``unstable`` when the loop has none, ``inf`` for None."""
+    if not mg.get("defined", True):
+        return "unstable"
+    v = mg.get(key)
+    return "inf" if v is None else f"{v:{fmt}}"
+
+
+def _cont(d: dict) -> str:
+    """The continuous loop's gain / phase margin of a row (``-``: no continuous loop)."""
+    mc = d.get("margins_continuous")
+    if mc is None:
+        return "-"
+    if not mc.get("defined", True):
+        return "unstable"
+    return f"{_m(mc, 'gain_db')}/{_m(mc, 'phase_deg')}"
 
 
 def result_dict(res: CompareResult) -> dict:
@@ -368,7 +397,7 @@ def result_text(res: CompareResult) -> str:
     """The side-by-side table."""
     head = (f"{'structure':<18} {'tuning':<12} {'max|e| after':>12} {'rms e':>10} {'peak|u|':>9} "
             f"{'rms d err':>10} {'noise gain':>10} {'GM dB':>7} {'PM deg':>7} {'DM s':>9} "
-            f"{'.text B':>7} {'instr':>6}  verdict")
+            f"{'cont GM/PM':>11} {'.text B':>7} {'instr':>6}  verdict")
     lines = [f"{res.plant}: estimators compared at w_o = "
              + ", ".join(f"{w:.4g}" for w in res.w_o) + f" rad/s, T = {res.sample_time:g} s "
              f"(scenarios: {', '.join(s.name for s in res.scenarios)}"
@@ -382,8 +411,8 @@ def result_text(res: CompareResult) -> str:
         lines.append(
             f"{r.structure:<18} {r.tuning:<12} {_g(d['max_abs_error_after_transient']):>12} "
             f"{_g(d['rms_error']):>10} {_g(d['peak_abs_u']):>9} {_g(d['rms_d_error']):>10} "
-            f"{_g(d['noise_gain']):>10} {_g(mg['gain_db'], '.3g'):>7} {_g(mg['phase_deg'], '.3g'):>7} "
-            f"{_g(mg['delay_s'], '.3g'):>9} {_g(d['text_bytes'], 'd'):>7} "
+            f"{_g(d['noise_gain']):>10} {_m(mg, 'gain_db'):>7} {_m(mg, 'phase_deg'):>7} "
+            f"{_m(mg, 'delay_s'):>9} {_cont(d):>11} {_g(d['text_bytes'], 'd'):>7} "
             f"{_insn(d):>6}  {d['verdict']} (linear {d['linear_verdict']})")
     lines += [f"note: {n}" for n in res.notes]
     return "\n".join(lines)
@@ -395,18 +424,18 @@ def _markdown(res: CompareResult, figures: list) -> str:
              f"sample time {res.sample_time:g} s; the same outer loop for every row.", "",
              "| structure | tuning | max abs error after transient | RMS error | peak abs u | "
              "RMS(d - d_hat) | noise gain | gain margin (dB) | phase margin (deg) | delay margin (s) | "
-             ".text (B, M4F) | instructions per step | verdict |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "continuous loop: gain / phase margin | .text (B, M4F) | instructions per step | verdict |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in res.rows:
         if r.error is not None:
-            lines.append(f"| {r.structure} | {r.tuning} | refused: {r.error} |" + " |" * 10)
+            lines.append(f"| {r.structure} | {r.tuning} | refused: {r.error} |" + " |" * 11)
             continue
         d = row_dict(r)
         mg = d["margins"]
         lines.append(f"| {r.structure} | {r.tuning} | {_g(d['max_abs_error_after_transient'])} | "
                      f"{_g(d['rms_error'])} | {_g(d['peak_abs_u'])} | {_g(d['rms_d_error'])} | "
-                     f"{_g(d['noise_gain'])} | {_g(mg['gain_db'], '.3g')} | {_g(mg['phase_deg'], '.3g')} | "
-                     f"{_g(mg['delay_s'], '.3g')}{' (sampled)' if mg['sampled_loop'] else ''} | "
+                     f"{_g(d['noise_gain'])} | {_m(mg, 'gain_db')} | {_m(mg, 'phase_deg')} | "
+                     f"{_m(mg, 'delay_s')} | {_cont(d)} | "
                      f"{_g(d['text_bytes'], 'd')} | {_insn(d)} | "
                      f"{d['verdict']} (linear {d['linear_verdict']}) |")
     lines += ["", "Tunings:", ""]

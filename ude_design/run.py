@@ -47,7 +47,8 @@ from .report.design_figures import design_figures
 from .sim.scenario import scenario_from_table, with_duration
 from .sim.simulate import simulate
 from .design import structures
-from .design.stability import SET_LABELS, analyze_stability, max_stable_text
+from .design.stability import (SET_LABELS, analyze_stability, margins_label, margins_text,
+                               max_stable_text)
 from .report.summary import design_dict, fmt_eigs
 from .target.cross import find_toolchain, install_hint
 from .verdict import run_verdict
@@ -181,7 +182,9 @@ def _run_stages(pf, d, st, scenario, settings, out, final, target, progress, sta
         "gains": g,
         "eigenvalues": {k: fmt_eigs(v) for k, v in st.eigenvalue_sets().items()},
         "stable": st.stable, "verdict_sets": list(st.verdict_sets),
-        "margins": st.margins, "checks": [dict(c) for c in st.checks],
+        "margins": st.margins,
+        **({} if st.margins_continuous is None else {"margins_continuous": st.margins_continuous}),
+        "checks": [dict(c) for c in st.checks],
         "verification_passed": passed, "target": target_note, "precisions": list(precisions),
         "metrics": {k: met[k] for k in ("max_abs_error_after_transient", "rms_error", "peak_abs_u",
                                         "rms_d_error", "verdict")},
@@ -200,6 +203,9 @@ def _run_stages(pf, d, st, scenario, settings, out, final, target, progress, sta
             continue
         progress(f"  {(label + extra + ':'):<{width + 6}} {summary['eigenvalues'][key]}"
                  f"{'' if st.stable[key] else '  [UNSTABLE]'}")
+    progress(f"  margins at the plant input, {margins_label(st.margins)}: {margins_text(st.margins)}")
+    if st.margins_continuous is not None:
+        progress(f"    beside them, the continuous loop's: {margins_text(st.margins_continuous)}")
     progress("  verification: host " + ", ".join(
         f"{p} pass" if r.passed else f"{p} FAIL ({'; '.join(r.failed)})" for p, r in host.items()))
     progress(f"  {target_note}")
@@ -239,8 +245,10 @@ def _report_md(pf, d, st, o, host, target_result, target_note, scenario, verdict
               f"- sample time {d.sample_time:g} s, {d.discretization}; recommended "
               + (f"{st.recommended_sample_time:g} s" if st.recommended_sample_time else "none found")
               + "; largest stable (nominal plant): " + max_stable_text(st.max_stable_sample_time),
-              "- margins at the plant input (nominal plant): "
-              + ", ".join(f"{k} {v:.4g}" if v is not None else f"{k} inf" for k, v in st.margins.items()),
+              f"- margins at the plant input (nominal plant), {margins_label(st.margins)}: "
+              + margins_text(st.margins),
+              *([f"- beside them, the continuous loop's: {margins_text(st.margins_continuous)}"]
+                if st.margins_continuous is not None else []),
               "", "## Eigenvalues", "", *eigen_table({"{}": (d, st)}, [o]), "",
               *[f"- {n}" for n in st.notes], "",
               "## Verification", "",

@@ -13,9 +13,8 @@ FAIL when
     ``expect = "unstable"`` (then FAIL when it is not).
 
 WARN for the fragility checks of ``[design.checks]`` (gain margin in either
-direction, phase margin, delay margin, damping; on the continuous loop and, where
-they fail only there, on the sampled loop), for non-minimum-phase zero
-dynamics under a structure that inverts the plant (all four structures do), for
+direction, phase margin, delay margin, damping; on the sampled loop as it runs), for
+non-minimum-phase zero dynamics under a structure that inverts the plant (all four structures do), for
 true-plant sets that can only warn, and for a case whose output does not follow
 its reference: the error after the transient above 10 % of the case's error scale
 (``metrics.error_scale``), or not converging while the control sits on a

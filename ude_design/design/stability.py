@@ -25,7 +25,12 @@
 4. Margins at the plant input (nominal plant; loop broken at one input with the
    controller's internal ``u_applied = u`` closed; other inputs closed), the peaks
    of the sensitivity and complementary sensitivity, and the noise gain: the peak
-   over frequency of the gain from measurement noise to ``u``.
+   over frequency of the gain from measurement noise to ``u``. The headline ones
+   (``Stability.margins``, the checks) are the sampled loop's, on ``z = e^(j w T)``
+   up to the Nyquist frequency ``pi/T``; the continuous loop's are beside them
+   (``Stability.margins_continuous``). Crossings are refined by bisection; the peaks
+   are certified exact by the Hamiltonian level-set test
+   (:mod:`ude_design.design.hinf`).
 
 The implemented estimator of ``observer_iol_udem`` has the characteristic
 polynomial ``s det(sI - A_p + L C_p) + beta_lam/tau`` (order 1), not
@@ -48,6 +53,7 @@ from ..errors import DesignError, require
 from ..model.analysis import UdeDesignWarning
 from . import structures
 from .discretize import EMULATIONS, expm_scaled, numeric_pair
+from .hinf import peak_gain
 from .equilibrium import ControllerFunctions, LoopPoint, loop_equilibrium
 
 if TYPE_CHECKING:
@@ -55,7 +61,8 @@ if TYPE_CHECKING:
 from .linear import (closed_loop, linear_controller, linear_controller_at, linear_plant,
                      linear_plant_at)
 
-__all__ = ["Stability", "analyze_stability", "paper_eq36_matrix", "discrete_closed_loop",
+__all__ = ["Stability", "analyze_stability", "margins_entry", "margins_label", "margins_text",
+           "MARGIN_KEYS", "UNSTABLE_MARGINS", "paper_eq36_matrix", "discrete_closed_loop",
            "series_125", "loop_verdict", "LoopVerdict", "SET_LABELS", "VERDICT_SETS",
            "DEFAULT_CHECKS"]
 
@@ -97,10 +104,15 @@ class Stability:
         Per discretisation method, the largest stable sample time of the nominal-plant loop (s).
     recommended_sample_time : float or None
     margins : dict
-        At the plant input, nominal-plant loop: ``gain_db`` (how far the loop gain may
-        rise), ``gain_reduction_db`` (how far it may fall), ``phase_deg``, ``delay_s``
-        (None: infinite), ``peak_sensitivity``, ``peak_complementary_sensitivity``,
-        ``noise_gain``.
+        The sampled loop's, at the plant input, nominal plant (:func:`margins_entry`):
+        ``loop`` (``"sampled"``), ``method``, ``observer_form``, ``computation_delay``,
+        ``sample_time``, ``defined`` (False for an unstable loop, with ``reason``) and,
+        when defined, ``gain_db`` (how far the loop gain may rise), ``gain_reduction_db``
+        (how far it may fall), ``phase_deg``, ``delay_s`` (None: infinite),
+        ``peak_sensitivity``, ``peak_complementary_sensitivity``, ``noise_gain``.
+    margins_continuous : dict or None
+        The same for the continuous-time loop (``loop = "continuous"``); None where no
+        continuous loop exists (``iol_tdc``, an exact discrete design).
     checks : tuple of dict
         The fragility checks: ``{"name", "value", "threshold", "passed", "message"}``.
     true_plant_point : LoopPoint
@@ -133,6 +145,7 @@ class Stability:
     true_plant_point: LoopPoint | None = None
     remedy: dict | None = None
     not_defined: dict = field(default_factory=dict)
+    margins_continuous: dict | None = None
     matrices: dict = field(repr=False, default_factory=dict)
 
     @property
@@ -192,6 +205,8 @@ class Stability:
             "max_stable_sample_time": dict(self.max_stable_sample_time),
             "recommended_sample_time": self.recommended_sample_time,
             "margins": dict(self.margins),
+            **({} if self.margins_continuous is None else
+               {"margins_continuous": dict(self.margins_continuous)}),
             "checks": [dict(c) for c in self.checks],
             "remedy": self.remedy,
             "linear_verdict": {"verdict": level, "reasons": reasons},
@@ -685,11 +700,21 @@ def _sigma_max(h) -> float:
     return float(np.linalg.svd(np.atleast_2d(h), compute_uv=False)[0])
 
 
-def _s_t_peaks(Hf, w, Hs) -> tuple[float, float]:
+def _s_t_peaks(Hf, w, Hs, L=None, T: float | None = None) -> tuple[float, float]:
     """``(peak |S|, peak |T|)`` of a loop ``Hf(w)`` (grid values ``Hs``), refined by
-    :func:`_peak`."""
-    return (_peak(lambda x: abs(1.0 / (1.0 + Hf(x))), w, np.abs(1.0 / (1.0 + Hs))),
-            _peak(lambda x: abs(Hf(x) / (1.0 + Hf(x))), w, np.abs(Hs / (1.0 + Hs))))
+    :func:`_peak` and, given the loop's state space ``L = (A, B, C, D)`` (``T``: sampled),
+    certified exact by :func:`ude_design.design.hinf.peak_gain` (``S = 1/(1 + L)``,
+    ``T = 1 - S``, both with the closed loop's poles)."""
+    ps = _peak(lambda x: abs(1.0 / (1.0 + Hf(x))), w, np.abs(1.0 / (1.0 + Hs)))
+    pt = _peak(lambda x: abs(Hf(x) / (1.0 + Hf(x))), w, np.abs(Hs / (1.0 + Hs)))
+    if L is not None:
+        A, B, C, D = L
+        e = 1.0 + float(D[0, 0]) if D.size else 1.0
+        if e != 0:
+            As, Bs, Cs, Ds = A - B @ C / e, B / e, -C / e, np.array([[1.0 / e]])
+            ps = peak_gain(As, Bs, Cs, Ds, ps, discrete_T=T)
+            pt = peak_gain(As, Bs, -Cs, 1.0 - Ds, pt, discrete_T=T)
+    return ps, pt
 
 
 def _margins_sampled(ctrl, plant, T: float, method: str) -> dict:
@@ -710,13 +735,14 @@ def _margins_sampled(ctrl, plant, T: float, method: str) -> dict:
 
         def Hf(x, L=Lj):
             return complex(_freq_z(L.A, L.B, L.C, L.D, [x], T)[0, 0, 0])
-        ps, pt = _s_t_peaks(Hf, w, H)
+        ps, pt = _s_t_peaks(Hf, w, H, (Lj.A, Lj.B, Lj.C, Lj.D), T)
         ms.append(ps)
         mt.append(pt)
     N = discrete_noise_to_u(ctrl, plant, T, method)
     Hn = _freq_z(N.A, N.B, N.C, N.D, w, T)
     noise = _peak(lambda x: _sigma_max(_freq_z(N.A, N.B, N.C, N.D, [x], T)[0]), w,
                   [_sigma_max(h) for h in Hn])
+    noise = peak_gain(N.A, N.B, N.C, N.D, noise, discrete_T=T)
 
     def fin(v):
         return float(v) if np.isfinite(v) else None
@@ -724,6 +750,61 @@ def _margins_sampled(ctrl, plant, T: float, method: str) -> dict:
             "phase_deg": fin(min(pm, key=abs)), "delay_s": fin(min(dm)),
             "peak_sensitivity": max(ms), "peak_complementary_sensitivity": max(mt),
             "noise_gain": noise}
+
+
+#: The numeric keys of a margins entry (present when ``defined``).
+MARGIN_KEYS = ("gain_db", "gain_reduction_db", "phase_deg", "delay_s", "peak_sensitivity",
+               "peak_complementary_sensitivity", "noise_gain")
+
+#: What an unstable loop's margins entry says instead of numbers.
+UNSTABLE_MARGINS = "unstable: margins are not defined"
+
+
+def margins_entry(values: dict | None, loop: str, design) -> dict:
+    """One margins entry of :class:`Stability`: ``values`` (:data:`MARGIN_KEYS`; None for
+    an unstable loop, which has no margins) with the loop they belong to: ``loop``
+    (``"sampled"`` or ``"continuous"``) and, sampled, its ``method``, ``observer_form``,
+    ``computation_delay`` (samples) and ``sample_time``."""
+    out: dict = {"loop": loop}
+    if loop == "sampled":
+        out.update({"method": design.discretization,
+                    "observer_form": getattr(design, "observer_form", None),
+                    "computation_delay": int(getattr(design, "computation_delay", 0) or 0),
+                    "sample_time": float(design.sample_time)})
+    if values is None:
+        out.update({"defined": False, "reason": UNSTABLE_MARGINS})
+        return out
+    out["defined"] = True
+    out.update({k: values[k] for k in MARGIN_KEYS})
+    return out
+
+
+def margins_label(m: dict, time_unit: str = "s") -> str:
+    """``sampled loop (euler, T = 0.001 s, predictive form, no computation delay)`` or
+    ``continuous loop``: which loop a margins entry is of."""
+    if m.get("loop") != "sampled":
+        return "continuous loop"
+    parts = [str(m["method"]), f"T = {m['sample_time']:g} {time_unit}"]
+    if m.get("observer_form"):
+        parts.append(f"{m['observer_form']} form")
+    k = m.get("computation_delay", 0)
+    parts.append("no computation delay" if not k else
+                 f"computation delay {k} sample{'s' if k > 1 else ''}")
+    return f"sampled loop ({', '.join(parts)})"
+
+
+def margins_text(m: dict, time_unit: str = "s") -> str:
+    """A margins entry in words: ``gain 4.6 dB (reduction inf), phase 17.8 deg, delay ...;
+    peak |S| ..., peak |T| ..., noise gain ...`` or :data:`UNSTABLE_MARGINS`."""
+    if not m.get("defined", True):
+        return m.get("reason", UNSTABLE_MARGINS)
+
+    def num(v, unit):
+        return "inf" if v is None else f"{v:.4g}{unit}"
+    return (f"gain {num(m['gain_db'], ' dB')} (reduction {num(m.get('gain_reduction_db'), ' dB')}), "
+            f"phase {num(m['phase_deg'], ' deg')}, delay {num(m['delay_s'], ' ' + time_unit)}; "
+            f"peak |S| {m['peak_sensitivity']:.4g}, peak |T| "
+            f"{m['peak_complementary_sensitivity']:.4g}, noise gain {m['noise_gain']:.4g}")
 
 
 def s_plane(z_vals, T: float) -> tuple:
@@ -761,7 +842,7 @@ def _margins(ctrl, plant) -> dict:
         gr_db.append(fall)
         pm.append(pmj)
         dm.append(dmj)
-        ps, pt = _s_t_peaks(H, w, Hs)
+        ps, pt = _s_t_peaks(H, w, Hs, (A, B, C, D))
         ms.append(ps)
         mt.append(pt)
     N = noise_to_u(ctrl, plant)
@@ -769,6 +850,7 @@ def _margins(ctrl, plant) -> dict:
     noise = _peak(lambda x: _sigma_max(_freq(N.A, N.B, N.C, N.D, [x])[0]), w,
                   [_sigma_max(h) for h in Hn])
     noise = max(noise, float(np.linalg.svd(N.D, compute_uv=False)[0]) if N.D.size else 0.0)
+    noise = peak_gain(N.A, N.B, N.C, N.D, noise)
 
     def fin(v):
         return float(v) if np.isfinite(v) else None
@@ -852,25 +934,6 @@ def _beside(value: float, limit: float) -> str:
     return repr(value)
 
 
-def _sampled_checks(design, checks, ctrl, plant, e_disc, T: float,
-                    sampled_stable: bool | None) -> list:
-    """The checks of :func:`_checks` on the sampled loop at ``T`` (its margins on
-    ``z = e^(jwT)``, its eigenvalues mapped by ``ln z / T``), kept where they fail and
-    the continuous loop's same check passed: near the largest stable sample time the
-    continuous margins hide how little is left (an inverted pendulum at 94 % of it:
-    continuous 14 dB and 40 deg, sampled 4.2 dB and 16 deg). Named ``sampled_<check>``."""
-    if not checks or not sampled_stable:
-        return []
-    passed = {c["name"] for c in checks if c["passed"]}
-    margins = _margins_sampled(ctrl, plant, T, design.discretization)
-    out = []
-    for c in _checks(design, margins, s_plane(e_disc, T)):
-        if not c["passed"] and c["name"] in passed:
-            out.append({**c, "name": "sampled_" + c["name"],
-                        "message": f"sampled loop at T = {T:g} s: {c['message']}"})
-    return out
-
-
 def _remedy(design, checks, margins) -> dict | None:
     """``observer = { implemented_poles = [...] }`` at the requested bandwidth, when it helps."""
     if not structures.of(design).remedy_applies(design):
@@ -901,16 +964,12 @@ def _remedy(design, checks, margins) -> dict | None:
             alt = _design(design.analysis, alt_spec)
             point = loop_equilibrium(alt, "nominal")
             ctrl, plant, cont, disc = _loop_sets(alt, point, ControllerFunctions(alt))
-            if structures.of(alt).discrete_native:
-                # an exact discrete design: its sampled loop is the one judged
-                if not _is_stable(disc, True):
-                    return None
-                alt_m = _margins_sampled(ctrl, plant, alt.sample_time, alt.discretization)
-                cont = s_plane(disc, alt.sample_time)
-            else:
-                if not _is_stable(cont, False):
-                    return None
-                alt_m = _margins(ctrl, plant)
+            # the sampled loop is the one judged, as for the design itself
+            if not _is_stable(disc, True):
+                return None
+            alt_m = margins_entry(_margins_sampled(ctrl, plant, alt.sample_time,
+                                                   alt.discretization), "sampled", alt)
+            cont = s_plane(disc, alt.sample_time)
     except Exception:  # noqa: BLE001 - a remedy that cannot be designed is no remedy
         return None
     alt_checks = _checks(alt, alt_m, cont)
@@ -921,7 +980,8 @@ def _remedy(design, checks, margins) -> dict | None:
             return None
     else:                      # the design itself is unstable with the nominal plant
         fixed = ["implemented_nominal_plant"]
-    ratio = margins["noise_gain"] / alt_m["noise_gain"] if alt_m["noise_gain"] > 0 else None
+    ratio = (margins["noise_gain"] / alt_m["noise_gain"]
+             if margins.get("defined") and alt_m["noise_gain"] > 0 else None)
 
     def db(v):
         return "inf" if v is None else f"{v:.3g} dB"
@@ -1071,28 +1131,31 @@ def analyze_stability(design: Design) -> Stability:
             warn.append(f"{label} is unstable")
     if rec is not None and T > rec * (1 + 1e-12):
         notes.append(f"the sample time {T:g} s is above the recommended {rec:g} s")
+    # the headline margins and the checks are the sampled loop's (its method, form and
+    # delay, broken at the plant input); the continuous loop's are shown beside them
+    s_ok = bool(stable["discrete_nominal_plant"])
+    margins = margins_entry(_margins_sampled(ctrl_nom, p_nom, T, design.discretization)
+                            if s_ok else None, "sampled", design)
+    checks = _checks(design, margins, s_plane(e_dnom, T)) if s_ok else []
+    margins_cont = None
     if native:
-        margins = _margins_sampled(ctrl_nom, p_nom, T, design.discretization)
-        checks = (_checks(design, margins, s_plane(e_dnom, T))
-                  if stable["discrete_nominal_plant"] else [])
         interval = input_gain_interval(ctrl_nom, p_nom, T, design.discretization)
         notes.append("input gain ratio b/b0 for which the sampled nominal-plant loop is stable: "
                      + _interval_text(interval) + ("" if exact else " (time-delay control's "
                                                    "condition at small T: 0 < b/b0 < 2)"))
     else:
-        margins = _margins(ctrl_nom, p_nom)
-        checks = _checks(design, margins, e_nom) if stable["implemented_nominal_plant"] else []
-        checks += _sampled_checks(design, checks, ctrl_nom, p_nom, e_dnom, T,
-                                  stable["discrete_nominal_plant"])
-    remedy = _remedy(design, [c for c in checks if not c["name"].startswith("sampled_")], margins)
+        c_ok = bool(stable["implemented_nominal_plant"])
+        margins_cont = margins_entry(_margins(ctrl_nom, p_nom) if c_ok else None,
+                                     "continuous", design)
+    remedy = _remedy(design, checks, margins)
     for text in warn:
         warnings.warn(text, UdeDesignWarning, stacklevel=2)
     return Stability(
         paper_eq36=e36, implemented=e_impl, implemented_true_plant=e_true, discrete=e_disc,
         implemented_nominal_plant=e_nom, discrete_nominal_plant=e_dnom, discrete_true_plant=e_dtrue,
         stable=stable, max_stable_sample_time=max_T, recommended_sample_time=rec,
-        margins=margins, checks=tuple(checks), true_plant_point=true_point, remedy=remedy,
-        notes=tuple(notes), warnings=tuple(warn), not_defined=not_defined,
+        margins=margins, margins_continuous=margins_cont, checks=tuple(checks),
+        true_plant_point=true_point, remedy=remedy, notes=tuple(notes), warnings=tuple(warn), not_defined=not_defined,
         matrices={"paper_eq36": M36, "implemented": Acl,
                   "implemented_nominal_plant": None if native else closed_loop(ctrl_nom, p_nom),
                   "implemented_true_plant": None if native else closed_loop(ctrl_true, p_true),

@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 from ..design.load import design_of
-from ..design.stability import SET_LABELS, analyze_stability
+from ..design.stability import SET_LABELS, UNSTABLE_MARGINS, analyze_stability, margins_label
 from ..sim.metrics import case_metrics
 from ..sim.scenario import Scenario, cases_from_table, scenario_from_table, with_duration
 from ..sim.simulate import simulate
@@ -234,23 +234,30 @@ def eigen_table(designs: dict, outcomes) -> list[str]:
 
 
 def margins_table(designs: dict, outcomes) -> list[str]:
-    """Markdown: per design, the margins at the plant input and the checks that failed."""
-    lines = ["| design | gain margin, rise | gain margin, fall | phase margin | delay margin "
-             "| peak abs S | failed checks |", "|---|---|---|---|---|---|---|"]
+    """Markdown: per design, the sampled loop's margins at the plant input (its method, form
+    and delay), the continuous loop's beside them, and the checks that failed."""
+    lines = ["| design | loop | gain margin, rise | gain margin, fall | phase margin | delay margin "
+             "| peak abs S | failed checks |", "|---|---|---|---|---|---|---|---|"]
 
     def db(v):
         return "inf" if v is None else f"{v:.3g} dB"
     for key, (d, st) in designs.items():
-        m = st.margins
-        delay = m.get("delay_s")
-        dm = "inf" if delay is None else f"{delay:.3g} s ({delay / d.sample_time:.3g} T)"
         failed = [c["message"] for c in (getattr(st, "checks", None) or ()) if not c["passed"]]
-        if not st.stable.get("implemented_nominal_plant", True):
-            failed = ["the nominal-plant loop is unstable: no margin applies"]
-        lines.append(f"| {_design_label(key, d, outcomes)} | {db(m.get('gain_db'))} | "
-                     f"{db(m.get('gain_reduction_db'))} | "
-                     f"{'inf' if m.get('phase_deg') is None else format(m['phase_deg'], '.3g') + ' deg'} | "
-                     f"{dm} | {m['peak_sensitivity']:.3g} | {'; '.join(failed) or 'none'} |")
+        entries = [st.margins] + ([st.margins_continuous]
+                                  if getattr(st, "margins_continuous", None) is not None else [])
+        for k, m in enumerate(entries):
+            label = _design_label(key, d, outcomes) if k == 0 else ""
+            what = margins_label(m).replace("sampled loop (", "sampled (").replace(" loop", "")
+            fails = ("; ".join(failed) or "none") if k == 0 else ""
+            if not m.get("defined", True):
+                lines.append(f"| {label} | {what} | {UNSTABLE_MARGINS} | | | | | {fails} |")
+                continue
+            delay = m.get("delay_s")
+            dm = "inf" if delay is None else f"{delay:.3g} s ({delay / d.sample_time:.3g} T)"
+            lines.append(f"| {label} | {what} | {db(m.get('gain_db'))} | "
+                         f"{db(m.get('gain_reduction_db'))} | "
+                         f"{'inf' if m.get('phase_deg') is None else format(m['phase_deg'], '.3g') + ' deg'} | "
+                         f"{dm} | {m['peak_sensitivity']:.3g} | {fails} |")
     return lines
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from ..design import structures
 from ..design.spec import Design
-from ..design.stability import SET_LABELS, Stability, max_stable_text
+from ..design.stability import SET_LABELS, Stability, margins_label, margins_text, max_stable_text
 
 __all__ = ["design_dict", "design_text", "fmt_eigs"]
 
@@ -21,6 +21,8 @@ def design_dict(d: Design, st: Stability) -> dict:
         "relative_degree": list(d.analysis.relative_degree),
         "sample_time": d.sample_time,
         "discretization": d.discretization,
+        "discretization_default": bool(getattr(d, "default_discretization", False)),
+        "observer_form": d.observer_form,
         "realisation": d.realisation,
         "saturation": [list(p) for p in d.saturation] if d.saturation else None,
         "gains": d.gains_dict(),
@@ -56,7 +58,9 @@ def design_text(d: Design, st: Stability) -> str:
     tu = d.plant.time_unit          # [plant].time_unit: every time and rate in it
     lines = [
         f"design of {d.name}: {d.structure} ({d.realisation} UDE), T = {d.sample_time:g} {tu}, "
-        f"{d.discretization}",
+        f"{d.discretization}" + (f" ({d.observer_form} form)" if d.observer_form else "")
+        + (" (the default: no [design].discretization stated)"
+           if getattr(d, "default_discretization", False) else ""),
         f"  relative degree {list(d.analysis.relative_degree)}",
         f"  a_bar = {g['a_bar']}, b0 = {g['b0']}",
         f"  outer gains m = {g['m']}  (poles {[fmt_eigs(p) for p in d.outer_achieved]})",
@@ -79,21 +83,15 @@ def design_text(d: Design, st: Stability) -> str:
             continue
         lines.append(f" {mark} {(label + extra):<{width + 24}} {fmt_eigs(vals)}"
                      f"  [{'stable' if st.stable[key] else 'UNSTABLE'}]")
-    sampled = " (sampled)" if st.matrices.get("sampled_only") else ""
     lines += [
         "largest stable sample time (nominal plant): " + max_stable_text(st.max_stable_sample_time, tu),
         "recommended sample time: "
         + (f"{st.recommended_sample_time:g} {tu}" if st.recommended_sample_time else "none found"),
     ]
-    mg = st.margins
-
-    def num(v, unit):
-        return "inf" if v is None else f"{v:.4g}{unit}"
-    lines.append(f"margins at the plant input (nominal plant{sampled}): gain {num(mg['gain_db'], ' dB')} "
-                 f"(reduction {num(mg.get('gain_reduction_db'), ' dB')}), phase "
-                 f"{num(mg['phase_deg'], ' deg')}, delay {num(mg['delay_s'], ' ' + tu)}; "
-                 f"peak |S| {mg['peak_sensitivity']:.4g}, peak |T| "
-                 f"{mg['peak_complementary_sensitivity']:.4g}, noise gain {mg['noise_gain']:.4g}")
+    lines.append("margins at the plant input (nominal plant), "
+                 f"{margins_label(st.margins, tu)}: {margins_text(st.margins, tu)}")
+    if st.margins_continuous is not None:
+        lines.append(f"  beside them, the continuous loop's: {margins_text(st.margins_continuous, tu)}")
     for c in st.checks:
         lines.append(f"check {c['name']}: {'ok' if c['passed'] else 'WARN'}: {c['message']}")
     level, reasons = st.verdict()

@@ -5,6 +5,12 @@ and the reading notes); the controller's expressions are compared with my own
 transcription of eqs. 4, 10-18, 24, 27-28 (sign of eq. 24, see the notes on
 eq. 39) at random points; the closed-loop behaviour (wind-up, ramp disturbances)
 is simulated here with plant models written out by hand.
+
+These are the continuous-time design's equations, which the emulated
+discretisations run: a spec that states no ``discretization`` is designed here with
+``euler`` (:func:`quiet_design`; the default is ``exact``, whose gains are those of
+the sampled model, tests/test_exact_discrete.py). :func:`test_the_default_is_exact`
+checks the default itself.
 """
 from __future__ import annotations
 
@@ -31,6 +37,11 @@ RNG = np.random.default_rng(20240613)
 
 
 def quiet_design(an, spec):
+    """``design(an, spec)``, warnings silenced; a spec without ``discretization`` is
+    designed with ``euler`` (the module docstring)."""
+    if spec.discretization is None:
+        from dataclasses import replace
+        spec = replace(spec, discretization="euler")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UdeDesignWarning)
         return design(an, spec)
@@ -64,7 +75,7 @@ def srv(wr_pf):
 
 def paper_spec(**kw) -> DesignSpec:
     base = dict(structure="observer_iol_udem", outer={"settling_time": 2.0, "damping": 0.8},
-                observer={"poles": [-100.0, -100.0]}, ude={"tau": 0.01})
+                observer={"poles": [-100.0, -100.0]}, ude={"tau": 0.01}, discretization="euler")
     base.update(kw)
     return DesignSpec(**base)
 
@@ -166,6 +177,33 @@ def test_defaults(wr_an):
     assert d.tau == (pytest.approx(b2 / w ** 3, rel=1e-12),)
     assert d.order == (1,) and d.sample_time == 0.001 and d.discretization == "euler"
     assert d.warnings == ()
+
+
+def test_the_default_is_exact(wr_an):
+    """No ``discretization`` stated: ``exact`` with the current observer form; the sampled
+    loop (nominal chain, d exogenous) then has its characteristic polynomial
+    ``prod (z - exp(p T))`` over the outer poles (-4 +- 3j, the outer default) and the
+    implemented estimator (-w_o x 3), compared by coefficients. ``iol_tdc`` keeps
+    ``euler``; a stated method is kept."""
+    from ude_design.design.stability import analyze_stability
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UdeDesignWarning)
+        d = design(wr_an, DesignSpec())
+        st = analyze_stability(d)
+    assert d.discretization == "exact" and d.observer_form == "current" and d.default_discretization
+    T = d.sample_time
+    w = 5 * math.sqrt(26.7)
+    poles = [-4 + 3j, -4 - 3j] + [-w] * 3
+    want = np.real(np.poly(np.exp(np.array(poles) * T)))
+    got = np.real(np.poly(np.array(st.discrete)))
+    assert got == pytest.approx(want, abs=1e-9)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UdeDesignWarning)
+        tdc = design(wr_an, DesignSpec(structure="iol_tdc"))
+        eu = design(wr_an, DesignSpec(discretization="euler"))
+    assert tdc.discretization == "euler" and tdc.default_discretization
+    assert eu.discretization == "euler" and not eu.default_discretization
+    assert eu.observer_form == "predictive"
 
 
 def test_defaults_with_tau_given_place_the_observer(wr_an):

@@ -84,14 +84,14 @@ def test_gao_bandwidth_gains_on_an_integrator_chain(lam):
                             dynamics=dyn, nominal={}))
     w = 40.0
     d = _quiet(design, an, DesignSpec(structure="observer_iol_eso", outer={"time_constant": 0.5},
-                                      observer={"bandwidth": w}))
+                                      observer={"bandwidth": w}, discretization="euler"))
     assert [float(v) for v in d.L[0]] == [comb(lam + 1, k) * w ** k for k in range(1, lam + 2)]
 
 
 def test_pole_lists_and_errors(wing_rock):
     _, paper, _ = wing_rock
     an = paper.analysis
-    d = _quiet(design, an, DesignSpec(structure="observer_iol_eso",
+    d = _quiet(design, an, DesignSpec(structure="observer_iol_eso", discretization="euler",
                                       observer={"poles": [-80.0, [-60.0, 30.0], [-60.0, -30.0]]}))
     # the ESO's placed polynomial (hand: l3 = t0 = 80 * (60^2 + 30^2))
     assert float(d.L[0][2]) == pytest.approx(80 * (3600 + 900), rel=1e-15)

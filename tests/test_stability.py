@@ -14,6 +14,10 @@ Every reference is built here from the paper's equations with plain numpy:
   method's defining recursion applied to my controller;
 * margins: the loop transfer written out by hand for ``iol``, Routh-Hurwitz gain
   limits, and frequency responses evaluated on my own grid.
+
+The references are the continuous design's and its emulations', so a spec or plant
+file that states no ``discretization`` is designed here with ``euler`` (the default is
+``exact``, tested in tests/test_exact_discrete.py and tests/test_design.py).
 """
 from __future__ import annotations
 
@@ -152,6 +156,9 @@ def polymul(*ps):
 
 
 def analysed(an, spec):
+    if spec.discretization is None:          # the emulated design (module docstring)
+        from dataclasses import replace
+        spec = replace(spec, discretization="euler")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UdeDesignWarning)
         d = design(an, spec)
@@ -161,8 +168,15 @@ def analysed(an, spec):
 def quiet_load(name, **kw):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UdeDesignWarning)
-        _, d, st = load_design(name, **kw)
+        _, d, st = load_design(name, **{"discretization": _stated(name), **kw})
     return d, st
+
+
+def _stated(name) -> str:
+    """The plant file's own ``discretization``, ``euler`` where it states none (the
+    emulated design, module docstring)."""
+    from ude_design.model.plantfile import load_plant_file
+    return (load_plant_file(name).design or {}).get("discretization", "euler")
 
 
 def quiet_analyze(plant, **kw):
@@ -756,7 +770,7 @@ def _pend_up_loop(tmp_path):
     transcription of the observer, UDE and control."""
     path = tmp_path / "pend_up.toml"
     path.write_text(PEND_UP)
-    _, d, st = load_design(str(path))
+    _, d, st = load_design(str(path), discretization="euler")
     g, l, m, b = 9.81, 0.5, 1.0, 0.2
     a_bar = (g / l, -b)                       # d(w')/d(th, w) at the upright point
     b0 = 1.0 / (m * l ** 2)
@@ -828,7 +842,7 @@ def test_largest_stable_sample_time_of_a_slow_loop_beyond_one_second(tmp_path):
     does not stop at 1 s (it reported exactly 1 s for every method)."""
     path = tmp_path / "heater.toml"
     path.write_text(HEATER)
-    _, d, st = load_design(str(path))
+    _, d, st = load_design(str(path), discretization="euler")
     h, Cth = 2.0, 500.0
     a_bar = (-h / Cth,)
     b0 = 1.0 / Cth
@@ -1082,7 +1096,7 @@ def test_sampled_margins_warn_near_the_largest_stable_sample_time(tmp_path):
     d0, st0, (A, B, C, ctrl) = _pend_up_loop(tmp_path)
     assert all(c["passed"] for c in st0.checks if "margin" in c["name"])   # at T = 2 ms
     T = 0.0145
-    _, d, st = load_design(str(tmp_path / "pend_up.toml"), sample_time=T)
+    _, d, st = load_design(str(tmp_path / "pend_up.toml"), sample_time=T, discretization="euler")
     assert st.margins_continuous["gain_db"] >= 6 and abs(st.margins_continuous["phase_deg"]) >= 30
     by = {c["name"]: c for c in st.checks}
     sg = by["gain_margin_db"]

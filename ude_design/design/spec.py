@@ -15,7 +15,7 @@ achieved poles, the continuous controller model and its discrete step.
     known_linear = "jacobian"         # read by the analysis
     b0 = "nominal"                    # read by the analysis
     sample_time = 0.001
-    discretization = "euler"          # euler | tustin | zoh | rk4 | exact
+    discretization = "exact"          # exact | euler | tustin | zoh | rk4 (default: exact)
     observer_form = "current"         # current | predictive (observer structures)
     saturation = { min = -10.0, max = 10.0 }        # optional
 
@@ -23,7 +23,8 @@ achieved poles, the continuous controller model and its discrete step.
 tables, one per output in output order.
 
 Defaults: ``structure = "observer_iol_udem"``, ``outer = {settling_time = 1, damping
-= 0.8}``, ``order = 1``, ``sample_time = 0.001``, ``euler``, no saturation. Without an
+= 0.8}``, ``order = 1``, ``sample_time = 0.001``, ``exact`` with the ``current``
+observer form (``euler`` for ``iol_tdc``, a discrete-time scheme), no saturation. Without an
 ``observer`` table the *implemented* estimator is placed: ``implemented_poles`` all at
 ``-w_o`` with ``w_o`` five times the fastest outer pole's magnitude (observer and UDE
 together, ``lambda + 1`` poles; ``tau`` follows). The paper's reading (eq. 37 places
@@ -153,9 +154,12 @@ class DesignSpec:
         ``{"tau": s, "order": 1..6, "realisation": "applied_input" | "paper"}`` (eqs. 15, 38).
     sample_time : float, default 0.001
         Controller sample time (s), 1e-8 to 1e8.
-    discretization : str, default "euler"
+    discretization : str, optional
         ``euler``, ``tustin``, ``zoh``, ``rk4`` (a continuous design emulated) or
         ``exact`` (designed on the sampled model, :mod:`ude_design.design.exact`).
+        Default (None): the structure's
+        (:attr:`~ude_design.design.structures.base.Structure.default_discretization`):
+        ``exact`` for every structure with an exact design, ``euler`` for ``iol_tdc``.
     observer_form : str, optional
         ``current`` (the estimate corrected with ``y_k`` before ``u_k``) or
         ``predictive``; observer structures only. Default: ``current`` with
@@ -187,7 +191,7 @@ class DesignSpec:
     observer: Table | list | None = None
     ude: Table | list | None = None
     sample_time: float = 0.001
-    discretization: str = "euler"
+    discretization: str | None = None    # None: the structure's default (exact; iol_tdc euler)
     saturation: Table | float | list | None = None
     checks: Table | None = None
     allow_unstable: bool = False
@@ -206,6 +210,8 @@ class DesignSpec:
         object.__setattr__(self, "allow_unstable", bool(au))
         for key in ("structure", "discretization"):
             v = getattr(self, key)
+            if key == "discretization" and v is None:
+                continue
             if not isinstance(v, str):
                 raise DesignError(f"[design].{key} must be a string, got {v!r}")
         for key in ("outer", "observer", "ude", "saturation", "checks", "reference"):
@@ -343,6 +349,9 @@ class Design:
     default_observer : bool
         True when the observer was not specified and the implemented estimator was
         placed by default (see the module docstring).
+    default_discretization : bool
+        True when ``[design].discretization`` was not stated and the structure's
+        default (``exact``; ``euler`` for ``iol_tdc``) was taken.
     outer_requested, outer_achieved, observer_requested, observer_achieved : tuple
         Per output, poles (complex).
     controller : ControllerModel
@@ -375,6 +384,7 @@ class Design:
     default_observer: bool = False
     observer_form: object = None
     implemented: tuple = ()
+    default_discretization: bool = False
 
     @property
     def plant(self):
@@ -519,6 +529,10 @@ def design(analysis: Analysis, spec: DesignSpec | None = None) -> Design:
         raise DesignError(f"b0 = {B0.tolist()} is singular; give [design].b0 explicitly")
     T = limits.check_time(spec.sample_time, "[design].sample_time")
     limits.check_sampling(analysis, T)
+    default_method = spec.discretization is None
+    if default_method:
+        # no discretization stated: the structure's own (exact, or euler for iol_tdc)
+        spec = replace(spec, discretization=structure.default_discretization)
     if spec.discretization not in METHODS:
         raise DesignError(f"[design].discretization {spec.discretization!r} is not one of "
                           f"{', '.join(METHODS)}")
@@ -627,6 +641,7 @@ def design(analysis: Analysis, spec: DesignSpec | None = None) -> Design:
         observer_requested=tuple(obs_req), observer_achieved=tuple(obs_ach),
         controller=controller, warnings=tuple(warn), checks=checks,
         default_observer=bool(defaulted), observer_form=form,
+        default_discretization=default_method,
         implemented=tuple(implemented),
     )
 

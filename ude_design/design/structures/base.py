@@ -429,6 +429,9 @@ class Structure:
         Defined in discrete time: only the sampled stability sets exist.
     exact_design : bool
         It has a design on the sampled model (``discretization = "exact"``).
+    default_discretization : str
+        The ``[design].discretization`` a design that states none gets: ``exact``
+        with an exact design, ``euler`` otherwise (``iol_tdc``).
     observer_keys : tuple of str
         Keys of ``[design].observer`` it accepts (empty: none).
     ude_keys : tuple of str
@@ -445,6 +448,11 @@ class Structure:
     discrete_native = False
     exact_design = False
     observer_keys: tuple = ()
+
+    @property
+    def default_discretization(self) -> str:
+        return "exact" if self.exact_design else "euler"
+
     ude_keys: tuple = ("realisation",)
     #: How ``init()`` starts the controller (one line of the generated header).
     init_text = "the controller state from meas0."

@@ -4,6 +4,10 @@ Reference values: the observer gains are re-derived by SymPy's Berkowitz determi
 and a linear solve (the method the closed form replaced), the pole polynomials by
 SymPy's expansion of the product; the conditioning numbers by mpmath roots at 60
 digits of the same polynomials rounded to double.
+
+These are the limits of the continuous design's gains (the emulated discretisations
+run them): :func:`design` here designs a spec that states no ``discretization`` with
+``euler`` (the default is ``exact``, whose gains are the sampled model's).
 """
 from __future__ import annotations
 
@@ -19,10 +23,20 @@ from ude_design.design.gains import (MAX_POLE_MAGNITUDE, S, companion, observer_
                                      poly_from_poles)
 from ude_design.design.limits import (MAX_SAMPLE_GROWTH, POLE_SHIFT_LIMIT, check_placed_poles,
                                       check_time, observer_polynomial)
-from ude_design.design.spec import DesignSpec, design
+from ude_design.design.spec import DesignSpec
+from ude_design.design.spec import design as _design
 from ude_design.errors import DesignError
 from ude_design.model.analysis import analyze
 from ude_design.model.plant import make_plant
+
+
+def design(an, spec=None):
+    """``ude_design.design.spec.design`` of the continuous design (module docstring)."""
+    from dataclasses import replace
+    spec = spec if spec is not None else DesignSpec()
+    if spec.discretization is None:
+        spec = replace(spec, discretization="euler")
+    return _design(an, spec)
 
 
 def gains_by_berkowitz(a_bar, coeffs):

@@ -486,3 +486,21 @@ def test_slow_panel_holds_the_slow_group_and_arrows_stay_in_their_panel():
             and c.arrow_patch is not None]
     assert anns and all(a.arrow_patch.get_clip_box() is not None and a.arrow_patch.get_clip_on()
                         for a in anns if a.get_text() == "")
+
+
+def test_z_plane_of_an_exact_design_ends_where_it_cannot_be_redesigned(tmp_path):
+    """The tank (exact, the default): its z-plane path redesigns the controller at each T
+    up to the largest stable one, beyond a T at which the sampled pair loses a mode in
+    the hold (a DesignError); the path ends at the last T it exists for, and the figure
+    is drawn."""
+    from pathlib import Path
+    examples = Path(__file__).resolve().parents[1] / "examples"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        _, d, st = load_design(str(examples / "tank.toml"))
+    assert d.discretization == "exact" and st.matrices["sampled_only"]
+    T_max = st.max_stable_sample_time["exact"]
+    Ts, Z = polemap.sample_time_paths(st, "exact", d.sample_time, T_max, design=d)
+    assert 1 <= len(Ts) == len(Z) and Ts[0] == pytest.approx(d.sample_time)
+    out = polemap.z_plane_map(d, st, tmp_path / "z.png")
+    assert Path(out).stat().st_size > 0

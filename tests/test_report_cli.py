@@ -158,7 +158,9 @@ def test_report_tables_show_every_set_and_the_margins(report, files):
     assert re.search(rf"\| main \| sampled \({d.discretization}, T = [^|]*\) \| "
                      rf"{re.escape(db(m['gain_db']))} \| {re.escape(db(m['gain_reduction_db']))} \| "
                      rf"{m['phase_deg']:.3g} deg \|", section)
-    assert re.search(rf"\|  \| continuous \| inf \| inf \| {mc['phase_deg']:.3g} deg \|", section)
+    # the tank states no discretization: the exact default, which has no continuous loop
+    assert d.discretization == "exact" and mc is None
+    assert "| continuous |" not in section
 
 
 @pytest.mark.slow

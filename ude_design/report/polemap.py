@@ -34,6 +34,7 @@ from matplotlib.lines import Line2D
 from scipy.optimize import linear_sum_assignment
 
 from ..design.stability import sampled_eigvals
+from ..errors import DesignError
 from .eigensets import REQUESTED, SetStyle, eigenvalue_sets, min_damping
 from .style import WIDTH_IN, figure_style, new_figure, save_figure
 
@@ -318,9 +319,15 @@ def sample_time_paths(stability, method: str, T_from: float, T_to: float, steps:
     Ts = np.geomspace(T_from, T_to, steps) if T_to != T_from else np.array([T_from])
     Z = []
     for T in Ts:
-        z = sampled_eigvals(at(float(T)), plant, float(T), method)
+        try:
+            c = at(float(T))
+        except DesignError:
+            # an exact design cannot be redesigned at this T (its sampled pair loses a
+            # mode in the hold): the path ends at the last sample time it exists for
+            break
+        z = sampled_eigvals(c, plant, float(T), method)
         Z.append(z if not Z else _track(Z[-1], z))
-    return Ts, np.array(Z)
+    return Ts[:len(Z)], np.array(Z)
 
 
 def _unit_circle(ax, first):

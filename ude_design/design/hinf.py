@@ -65,7 +65,7 @@ def _crossing_frequencies(A, B, C, D, gamma: float) -> np.ndarray:
     return np.array(sorted(w))
 
 
-def peak_gain(A, B, C, D, lower: float, w_at: float | None = None, *,
+def peak_gain(A, B, C, D, lower: float, *,
               discrete_T: float | None = None) -> float:
     """``sup_w sigma_max(G)`` of the stable system ``(A, B, C, D)``, given a lower bound
     ``lower`` (a value it takes, e.g. a grid's refined maximum); ``discrete_T``: a

@@ -15,9 +15,8 @@ FAIL when
     estimate (the CPU load at the board's clock, when the target ran).
 
 WARN for the fragility checks of ``[design.checks]`` (gain margin in either
-direction, phase margin, delay margin, damping; on the continuous loop and, where
-they fail only there, on the sampled loop), for non-minimum-phase zero
-dynamics under a structure that inverts the plant (all four structures do), for
+direction, phase margin, delay margin, damping; on the sampled loop as it runs),
+for non-minimum-phase zero dynamics under a structure that inverts the plant (all four structures do), for
 true-plant sets that can only warn, for a CPU load above 100 % by the high cycle
 estimate alone, and for every failed transient check of a simulated case
 (``[simulation.checks]``, :mod:`ude_design.sim.checks`: overshoot, undershoot and

@@ -662,8 +662,10 @@ def _cmd_target(args) -> int:
             print(f"warning: {c.board}: CPU load {percent(tm.cpu_load_percent)} % at "
                   f"{tm.clock_hz / 1e6:g} MHz: the dearest step (fault path included, high cycle "
                   f"estimate) may not finish within T = {tm.sample_time:g} s", file=sys.stderr)
-    linear, failing = _linear_verdict(d)
-    _fail_warning(d, failing)       # as generate: the board checks judge the library
+    linear, _ = _linear_verdict(d)
+    # as generate, in its words (the lean check's reasons): the board checks judge the library
+    failing = _linear_verdict(d, warn=False)[1] if linear == "FAIL" else ""
+    _fail_warning(d, failing)
     if level == "PASS" and linear != "PASS":
         level = "WARN"
     return _exit_code(level, args)

@@ -16,7 +16,7 @@ The package is laid out by stage; data flows one way (``docs/architecture.md``):
 
 The main entry points of each stage are also available here (imported on first use)::
 
-    from ude_design import make_plant, analyze, DesignSpec, analyze_stability
+    from ude_design import make_plant, analyze, DesignSpec, analyze_stability, to_control
     from ude_design.design import design      # the function (the subpackage has its name)
 """
 
@@ -39,6 +39,7 @@ _API = {
     "load_controller": "ude_design.codegen.clib",
     "verify_library": "ude_design.verify.host",
     "simulate": "ude_design.sim.simulate",
+    "to_control": "ude_design.design.control_models",
 }
 
 __all__ = ["__version__", *_API]

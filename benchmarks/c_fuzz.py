@@ -13,7 +13,6 @@ call. Prints a table (calls, paths taken, violations, seconds) and writes JSON
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import tempfile
 import time
@@ -23,8 +22,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from ude_design.jsonout import dumps  # noqa: E402
 from ude_design.codegen.export import generate_library, write_library  # noqa: E402
 from ude_design.verify.fuzz import fuzz_design, fuzz_keys, fuzz_library, fuzz_ref_library  # noqa: E402
+
+#: The "benchmark" key of the result (docs/schemas/benchmark.schema.json).
+BENCHMARK = Path(__file__).stem
 
 
 def main(argv=None) -> int:
@@ -76,8 +79,8 @@ def main(argv=None) -> int:
     print(f"{len(rows)} libraries, {total} calls: {'every promise held' if passed else 'FAILURES'}")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"calls_per_library": args.calls, "seed": args.seed,
-                               "passed": passed, "libraries": rows}, indent=2) + "\n")
+    out.write_text(dumps("benchmark", {"benchmark": BENCHMARK, "calls_per_library": args.calls, "seed": args.seed,
+                               "passed": passed, "libraries": rows}))
     return 0 if passed else 1
 
 

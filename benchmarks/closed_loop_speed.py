@@ -19,7 +19,6 @@ writes JSON (default benchmarks/results/closed_loop_speed.json).
 from __future__ import annotations
 
 import argparse
-import json
 import time
 import warnings
 from pathlib import Path
@@ -27,10 +26,14 @@ from pathlib import Path
 import control
 import numpy as np
 
+from ude_design.jsonout import dumps
 from ude_design.sim.interop import closed_loop_iosystem, initial_state
 from ude_design.pipeline import load_design
 from ude_design.sim.scenario import scenario_from_table, with_duration
 from ude_design.sim.simulate import Simulator
+
+#: The "benchmark" key of the result (docs/schemas/benchmark.schema.json).
+BENCHMARK = Path(__file__).stem
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -78,7 +81,7 @@ def main() -> int:
     print(f"ratio python-control / C: {result['ratio']:.1f} (goal >= 100); "
           f"max |y_pc - y_C| = {agree:.2e} rad")
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
+    Path(args.out).write_text(dumps("benchmark", {"benchmark": BENCHMARK, **result}))
     return 0
 
 

@@ -27,7 +27,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import subprocess
@@ -40,7 +39,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from ude_design.jsonout import dumps  # noqa: E402
 from ude_design.errors import UdeDesignError  # noqa: E402
+
+#: The "benchmark" key of the result (docs/schemas/benchmark.schema.json).
+BENCHMARK = Path(__file__).stem
 
 DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "design_size.json"
 
@@ -164,7 +167,7 @@ def main(argv=None) -> int:
               "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
               "big50_in_process": big, "big50_subprocess": sub, "chains": rows}
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2) + "\n")
+    args.out.write_text(dumps("benchmark", {"benchmark": BENCHMARK, **result}))
     print(f"wrote {args.out}")
     return 0
 

@@ -27,7 +27,6 @@ coefficient ``c1`` stepping from 5 to 10 at ``t = 2 s`` in the true plant).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import warnings
 from pathlib import Path
@@ -37,6 +36,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from ude_design.jsonout import dumps  # noqa: E402
 from ude_design.design import structures  # noqa: E402
 from ude_design.design.discretize import expm_scaled, numeric_pair  # noqa: E402
 from ude_design.design.linear import linear_controller, linear_plant  # noqa: E402
@@ -44,6 +44,9 @@ from ude_design.design.spec import DesignSpec, design  # noqa: E402
 from ude_design.design.stability import _margins_sampled, discrete_closed_loop  # noqa: E402
 from ude_design.model.analysis import analyze  # noqa: E402
 from ude_design.model.plant import make_plant  # noqa: E402
+
+#: The "benchmark" key of the result (docs/schemas/benchmark.schema.json).
+BENCHMARK = Path(__file__).stem
 
 PERIODS = (0.0005, 0.001, 0.002, 0.005, 0.010)
 ROWS = (("euler", None), ("zoh", None), ("exact", "predictive"), ("exact", "current"))
@@ -245,7 +248,7 @@ def main() -> int:
               f"{ins['predictive']['step_max']}, current {ins['current']['step_max']} "
               f"(ratio {ins['ratio_max']:.3f}; goal <= 1.1)")
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
+    Path(args.out).write_text(dumps("benchmark", {"benchmark": BENCHMARK, **result}))
     return 0
 
 

@@ -114,7 +114,8 @@ def main(argv=None) -> int:
     result = {"benchmark": "error_latency", "repeat": args.repeat, "python": sys.version.split()[0],
               "machine": platform.machine(), "cpus": os.cpu_count(), "rows": rows}
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2) + "\n")
+    from ude_design.jsonout import dumps      # light (json only); after the measurements
+    args.out.write_text(dumps("benchmark", result))
     print(f"wrote {args.out}")
     return 0
 

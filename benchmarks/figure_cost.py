@@ -12,16 +12,19 @@ benchmarks/results/figure_cost.json).
 from __future__ import annotations
 
 import argparse
-import json
 import tempfile
 import time
 import warnings
 from pathlib import Path
 
+from ude_design.jsonout import dumps
 from ude_design.pipeline import load_design
 from ude_design.report.frequency import draw_loop
 from ude_design.report.polemap import draw_pole_map, draw_z_plane
 from ude_design.report.style import DPI, save_figure
+
+#: The "benchmark" key of the result (docs/schemas/benchmark.schema.json).
+BENCHMARK = Path(__file__).stem
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -55,7 +58,7 @@ def main() -> int:
               f"{r['bytes'] / 1000:7.1f}")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"dpi": DPI, "repeat": args.repeat, "rows": rows}, indent=2) + "\n")
+    out.write_text(dumps("benchmark", {"benchmark": BENCHMARK, "dpi": DPI, "repeat": args.repeat, "rows": rows}))
     print(f"wrote {out}")
     return 0
 

@@ -28,7 +28,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import sys
 import time
@@ -38,8 +37,12 @@ from pathlib import Path
 import casadi
 import sympy
 
+from ude_design.jsonout import dumps
 from ude_design.model.analysis import SOLVE_TIME_LIMIT, UdeDesignWarning, analyze
 from ude_design.model.plant import make_plant
+
+#: The "benchmark" key of the result (docs/schemas/benchmark.schema.json).
+BENCHMARK = Path(__file__).stem
 
 DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "lie_chain.json"
 
@@ -123,7 +126,7 @@ def main(argv=None) -> int:
         "rows": rows,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+    args.out.write_text(dumps("benchmark", {"benchmark": BENCHMARK, **result}), encoding="utf-8")
     print(f"wrote {args.out}", file=sys.stderr)
     return 0
 

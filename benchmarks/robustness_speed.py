@@ -27,7 +27,6 @@ fall with it.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import resource
 import tempfile
@@ -37,10 +36,14 @@ from pathlib import Path
 
 import numpy as np
 
+from ude_design.jsonout import dumps
 from ude_design.design.stability import ControllerFunctions, loop_verdict
 from ude_design.model.plantfile import resolve_plant_source
 from ude_design.sim.robustness.campaign import prepare_campaign, run_campaign
 from ude_design.sim.robustness.draws import sample_values
+
+#: The "benchmark" key of the result (docs/schemas/benchmark.schema.json).
+BENCHMARK = Path(__file__).stem
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -145,7 +148,7 @@ def main() -> int:
     print(f"{'design points/s (3 x 3 knob grid, 2 workers)':<44} {dp_rate:12.2f}")
     print(f"load average before {load0[0]:.2f}, after {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
+    Path(args.out).write_text(dumps("benchmark", {"benchmark": BENCHMARK, **result}))
     return 0
 
 

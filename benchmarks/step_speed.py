@@ -11,7 +11,6 @@ table and writes JSON (default benchmarks/results/step_speed.json).
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import subprocess
 import tempfile
@@ -109,7 +108,8 @@ def main() -> int:
     print(f"ratio generated/hand: median {result['ratio_median']:.3f}, min {result['ratio_min']:.3f} "
           f"over {len(rows)} rounds (goal <= 1.1)")
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
+    from ude_design.jsonout import dumps
+    Path(args.out).write_text(dumps("benchmark", {"benchmark": Path(__file__).stem, **result}))
     return 0
 
 

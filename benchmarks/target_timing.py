@@ -18,7 +18,6 @@ hand-written one (maximum over the replay, fault path included).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import tempfile
 from pathlib import Path
@@ -28,6 +27,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from ude_design.jsonout import dumps  # noqa: E402
 from ude_design.codegen.export import generate_library, write_library  # noqa: E402
 from ude_design.model.plantfile import load_plant_file  # noqa: E402
 from ude_design.pipeline import design_of  # noqa: E402
@@ -36,6 +36,9 @@ from ude_design.sim.scenario import scenario_from_table, with_duration  # noqa: 
 from ude_design.sim.simulate import simulate  # noqa: E402
 from ude_design.target.boards import board_names, get_board  # noqa: E402
 from ude_design.target.timing import count_library, fault_records, restart_at  # noqa: E402
+
+#: The "benchmark" key of the result (docs/schemas/benchmark.schema.json).
+BENCHMARK = Path(__file__).stem
 
 GOAL = 1.1
 SAMPLES = 1000
@@ -91,7 +94,7 @@ def main() -> int:
               "goal": f"ratio <= {GOAL}",
               "rows": rows}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
+    Path(args.out).write_text(dumps("benchmark", {"benchmark": BENCHMARK, **result}))
     return 0
 
 

@@ -57,3 +57,57 @@ def builtin_library(builtin_design):
             cache[name, precision] = generate_library(builtin_design(name)[1], precision)
         return cache[name, precision]
     return get
+
+
+#: The plant of ``verb_outputs``: a double integrator with a [robustness] table, whose
+#: description carries markup (report.html must show it as text).
+VERB_PLANT_DESCRIPTION = '<script>alert(1)</script> & "quoted" <b>bold</b>'
+
+
+@pytest.fixture(scope="session")
+def verb_outputs(tmp_path_factory):
+    """Every verb run once, in this process, on one small plant (``VERB_PLANT_DESCRIPTION``):
+    ``{"folder": Path, "documents": [(where, JSON object)]}``, the documents being what
+    each verb prints with --json and every JSON file the verbs wrote. Shared by
+    tests/test_schemas.py and tests/test_report_html.py."""
+    import contextlib
+    import io
+    import json
+
+    import robustness_plants as rp
+    from ude_design.cli import main
+
+    def json_of(argv):
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf), warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            rc = main(argv)
+        assert rc in (0, 1), (argv, rc)
+        return json.loads(buf.getvalue())
+
+    tmp = tmp_path_factory.mktemp("verbs")
+    base = rp.DOUBLE_INTEGRATOR.replace('description = "double integrator x\'\' = b u"',
+                                        f"description = {json.dumps(VERB_PLANT_DESCRIPTION)}")
+    assert base != rp.DOUBLE_INTEGRATOR
+    table = ('[robustness]\nseed = 3\nsamples = 4\n[robustness.parameters]\n'
+             'b = { min = 1.5, max = 2.5 }\n')
+    plant = str(rp.write(tmp, base, table))
+    docs = [("analyze --json", json_of(["analyze", plant, "--json"])),
+            ("design --json", json_of(["design", plant, "--json"])),
+            ("generate --json", json_of(["generate", plant, "-o", str(tmp / "lib"), "--json"])),
+            ("verify --json", json_of(["verify", plant, "--json", "--samples", "100"])),
+            ("verify --precision double --json",
+             json_of(["verify", plant, "--precision", "double", "--json", "--samples", "100"])),
+            ("compare --json", json_of(["compare", plant, "-o", str(tmp / "compare"), "--duration",
+                                        "0.2", "--no-target", "--structures",
+                                        "observer_iol_udem,iol_tdc", "--json"])),
+            ("robustness --json", json_of(["robustness", plant, "-o", str(tmp / "rob"),
+                                           "--workers", "1", "--json"]))]
+    with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert main(["run", plant, "-o", str(tmp / "run"), "--no-target", "--duration", "0.2",
+                     "--precision", "double"]) in (0, 1)
+        assert main(["report", plant, "-o", str(tmp / "report"), "--duration", "0.2"]) in (0, 1)
+    for path in sorted(tmp.rglob("*.json")):
+        docs.append((str(path.relative_to(tmp)), json.loads(path.read_text())))
+    return {"folder": tmp, "documents": docs}

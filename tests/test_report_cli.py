@@ -107,7 +107,7 @@ def test_report_runs_the_files_cases_quietly(report, files):
     assert proc.stderr == ""
     doc = tomllib.loads(CART)
     want = [("cart", c["name"]) for c in doc["simulation"]["cases"]] + [("tank", "main")]
-    metrics = json.loads((out / "metrics.json").read_text())
+    metrics = json.loads((out / "metrics.json").read_text())["cases"]
     assert [(m["plant"], m["case"]) for m in metrics] == want
     for m in metrics:
         assert m["settings"]["duration"] == 0.5
@@ -186,7 +186,7 @@ def test_report_svg(files, tmp_path, capsys):
     assert main(["report", str(files / "tank.toml"), "-o", str(out), "--duration", "0.2",
                  "--figure-format", "svg"]) == 0
     names = sorted(p.name for p in out.iterdir())
-    assert names == [".ude-design-files.json", "metrics.json", "report.md", "tank_main.svg",
+    assert names == [".ude-design-files.json", "metrics.json", "report.html", "report.md", "tank_main.svg",
                      "tank_main_loop_q.svg",
                      "tank_main_poles.svg", "tank_main_zplane.svg"]
     assert "(tank_main_poles.svg)" in (out / "report.md").read_text()

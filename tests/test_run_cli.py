@@ -106,7 +106,7 @@ def test_run_design_json_has_the_papers_gains(run_out):
 @pytest.mark.slow
 def test_run_metrics_and_verification(run_out):
     _, out = run_out
-    [met] = json.loads((out / "metrics.json").read_text())
+    [met] = json.loads((out / "metrics.json").read_text())["cases"]
     assert METRIC_KEYS <= set(met)
     assert met["case"] == "main" and met["plant"] == "wing_rock"
     assert met["structure"] == "observer_iol_udem"
@@ -155,7 +155,7 @@ def test_report_exits_zero(report_out):
 def test_report_lists_every_case_of_both_files(report_out):
     proc, out = report_out
     md = (out / "report.md").read_text()
-    metrics = json.loads((out / "metrics.json").read_text())
+    metrics = json.loads((out / "metrics.json").read_text())["cases"]
     expected = []
     for stem in PAPER_FILES:
         doc, names = file_cases(stem)
@@ -172,7 +172,7 @@ def test_report_lists_every_case_of_both_files(report_out):
 @pytest.mark.slow
 def test_report_metrics_entries(report_out):
     _, out = report_out
-    metrics = json.loads((out / "metrics.json").read_text())
+    metrics = json.loads((out / "metrics.json").read_text())["cases"]
     for m in metrics:
         assert METRIC_KEYS <= set(m), m["case"]
         assert m["verdict"] in ("converged", "bounded", "unstable")
@@ -203,7 +203,7 @@ def test_report_figures_exist(report_out):
     assert proc.stderr == ""
     md = (out / "report.md").read_text()
     images = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
-    metrics = json.loads((out / "metrics.json").read_text())
+    metrics = json.loads((out / "metrics.json").read_text())["cases"]
     cases = {f"{m['plant']}_{m['case']}.png" for m in metrics}
     assert cases <= set(images) and len(cases) == len(metrics) >= 12
     # one set of design figures per design: the cases with the same overrides share one

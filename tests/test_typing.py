@@ -36,6 +36,8 @@ PUBLIC = {
     "ude_design.report.cases": ["plants_report", "paper_report"],
     "ude_design.sim.robustness.campaign": ["run_campaign"],
     "ude_design.compare": ["compare"],
+    "ude_design.design.control_models": ["to_control"],
+    "ude_design.jsonout": ["document", "dumps", "encode", "schema_id"],
 }
 
 

@@ -415,7 +415,7 @@ def test_arm_friction_run_fails_and_names_the_saturating_term(tmp_path):
     text = " ".join(summary["reasons"])
     assert "the linear sets say stable" in text and "tanh(50*qd)" in text
     assert 'known_linear = "none"' in text
-    assert [m["verdict"] for m in json.loads((out / "metrics.json").read_text())] == ["unstable"]
+    assert [m["verdict"] for m in json.loads((out / "metrics.json").read_text())["cases"]] == ["unstable"]
     # with the friction left to the UDE the same loop converges
     doc = (EXAMPLES / "arm_friction.toml").read_text().replace(
         'known_linear = "jacobian"', 'known_linear = "none"')

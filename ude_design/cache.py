@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Callable
 
 from .errors import BuildError
+from .jsonout import dumps
 
 __all__ = ["cache_root", "cache_dir", "cached_object", "object_from_bytes", "file_sha256"]
 
@@ -146,7 +147,7 @@ def cached_object(cache: Path, filename: str, key: str, build: Callable[[Path], 
         if tmp.exists():
             tmp.unlink()
     rtmp = cache / f".{filename}.{os.getpid()}.json.tmp"
-    rtmp.write_text(json.dumps({"key": key, "sha256": digest}) + "\n")
+    rtmp.write_text(dumps("cache-record", {"key": key, "sha256": digest}, indent=None))
     os.replace(rtmp, _record(obj))
     return obj
 

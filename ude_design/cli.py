@@ -21,17 +21,10 @@ from .errors import UdeDesignError
 __all__ = ["main"]
 
 
-def _print_json(obj) -> None:
-    print(json.dumps(obj, indent=2, sort_keys=False, allow_nan=False, default=_json_default))
-
-
-def _json_default(value):
-    import numpy as np
-    if isinstance(value, (np.floating, np.integer)):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    raise TypeError(f"cannot serialise {type(value).__name__}")
+def _print_json(name: str, obj) -> None:
+    """Print the document ``name`` (:mod:`ude_design.jsonout`: its ``"schema"`` first)."""
+    from .jsonout import dumps
+    sys.stdout.write(dumps(name, obj))
 
 
 def _positive_float(text: str, option: str, error=None) -> float:
@@ -137,7 +130,7 @@ def _cmd_analyze(args) -> int:
     analysis = _analyze(pf)
     _clock(args).lap("analysis")
     if args.json:
-        _print_json(analysis.to_dict())
+        _print_json("analyze", analysis.to_dict())
     elif not _quiet(args):          # no verdict: -q prints nothing, the exit code answers
         print(analysis_text(analysis))
     return 0
@@ -243,7 +236,7 @@ def _cmd_design(args) -> int:
         body = design_dict(d, st)
         if figures is not None:
             body["figures"] = [str(f) for f in figures]
-        _print_json(body)
+        _print_json("design", body)
     elif _quiet(args):
         level, reasons = st.verdict()
         print("\n".join([f"linear verdict: {level}", *(f"  - {r}" for r in reasons)]))
@@ -295,7 +288,7 @@ def _cmd_generate(args) -> int:
     _clock(args).lap("write the files")
     if args.json:
         from .report.written import library_summary
-        _print_json(library_summary(lib, out, [p.name for p in written]))
+        _print_json("generate", library_summary(lib, out, [p.name for p in written]))
     elif not _quiet(args):
         print(f"wrote {len(written)} files to {out}/: " + ", ".join(p.name for p in written))
     if failing:
@@ -404,7 +397,7 @@ def _cmd_verify(args) -> int:
                 "replay": next((r["replay"] for r in dicts if r["replay"] is not None), None),
                 "results": dicts,
             }
-        _print_json(body)
+        _print_json("verify", body)
     elif _quiet(args):
         print("verdict: " + ("PASS" if passed else "FAIL (" + "; ".join(failed) + ")"))
     else:
@@ -517,7 +510,7 @@ def _cmd_report(args) -> int:
     # the figures it wrote (its manifest lists them), not pictures of the user's beside them
     figures = [f for f in json.loads((out / MANIFEST).read_text())["files"]
                if f.endswith(f".{args.figure_format}")]
-    print(f"wrote {out}/report.md, metrics.json and {len(figures)} figures ({len(outcomes)} cases) in "
+    print(f"wrote {out}/report.md, report.html, metrics.json and {len(figures)} figures ({len(outcomes)} cases) in "
           f"{time.perf_counter() - t0:.1f} s")
     return 0
 
@@ -534,7 +527,7 @@ def _cmd_compare(args) -> int:
     steps.end()
     _clock(args).lap("write the comparison")
     if args.json:
-        _print_json(body)
+        _print_json("compare", body)
     elif _quiet(args):          # each row's verdict
         from .compare import row_dict
         for r in res.rows:
@@ -590,7 +583,7 @@ def _cmd_target(args) -> int:
     _clock(args).lap("cross builds, PIL, size and timing")
     passed = all(c.passed for c in checks)
     if args.json:
-        _print_json({"boards": [c.to_dict() for c in checks]} if args.board == "all"
+        _print_json("target", {"boards": [c.to_dict() for c in checks]} if args.board == "all"
                     else checks[0].to_dict())
     elif _quiet(args):
         print("verdict: " + ("PASS" if passed else
@@ -646,7 +639,7 @@ def _cmd_robustness(args) -> int:
     files = res.report_files
     sm = res.summary
     if args.json:
-        _print_json(sm)
+        _print_json("robustness", sm)
         return 0
     ci = sm["stable_ci95"]
     if _quiet(args):        # a campaign's verdict: P(stable) in simulation

@@ -40,7 +40,6 @@ a note.
 
 from __future__ import annotations
 
-import json
 import tempfile
 import warnings
 from dataclasses import dataclass, field, replace
@@ -54,6 +53,7 @@ from .design.load import analysis_of
 from .design.spec import Design, DesignSpec, design as make_design
 from .design.stability import Stability, analyze_stability
 from .errors import DesignError, UdeDesignError
+from .jsonout import dumps
 from .model.plantfile import load_plant_file
 from .outdir import check_output_target, output_folder
 from .sim.metrics import case_metrics
@@ -442,6 +442,6 @@ def compare_main(plant: str, out_dir=None, *, rows=None, duration: float | None 
                     if r.error is None]
             figures.append(compare_figure(runs, tmp / f"{res.plant}_compare_{sc.name}.{fmt}",
                                           f"{res.plant}: {sc.title}"))
-        (tmp / "compare.json").write_text(json.dumps(body, indent=2, allow_nan=False) + "\n")
+        (tmp / "compare.json").write_text(dumps("compare", body))
         (tmp / "compare.md").write_text(_markdown(res, figures))
     return res, body, final

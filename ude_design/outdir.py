@@ -64,6 +64,7 @@ from pathlib import Path, PurePosixPath
 from typing import Iterable, Iterator
 
 from .errors import OutputError
+from .jsonout import dumps
 
 __all__ = ["MANIFEST", "output_folder", "check_output_target", "record_entries", "write_failure",
            "WRITE_ERRNOS", "atomic_write", "temporary_name",
@@ -383,9 +384,9 @@ def _tree(folder: Path) -> tuple[list[str], list[str]]:
 
 
 def _manifest_body(verb: str, name, files, dirs) -> str:
-    return json.dumps({"format": _FORMAT, "version": 1, "verb": verb, "name": name,
-                       "files": sorted(set(files) - {MANIFEST}), "dirs": sorted(set(dirs))},
-                      indent=1) + "\n"
+    return dumps("output-folder", {"format": _FORMAT, "version": 1, "verb": verb, "name": name,
+                                   "files": sorted(set(files) - {MANIFEST}),
+                                   "dirs": sorted(set(dirs))}, indent=1)
 
 
 @contextmanager

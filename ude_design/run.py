@@ -9,11 +9,12 @@ installed) -> simulate the plant file's ``[simulation]`` -> report. ``DIR``
     c/double/, c/float/     the C libraries (header, source, manifest, Makefile fragment, example);
                             only the one of ``precision="double"`` / ``"float"``
     design.json             the design and stability analysis (as ``design --json``)
-    metrics.json            tracking metrics of the simulation (a list of cases, each with its verdict)
+    metrics.json            tracking metrics of the simulation ({"cases": [...]}, each with its verdict)
     verification.json       host and target verification results
     summary.json            {"verdict": "PASS" | "WARN" | "FAIL", "reasons": [...], ...}
     report.md, *.png        the report with figures and tables (the case, the pole maps,
                             the loop at each input: docs/figures.md)
+    report.html             report.md as one self-contained page, the figures embedded
 
 One verdict per run (:mod:`ude_design.verdict`); ``ude-design run`` exits 1 on FAIL.
 With both precisions (the default) the verdict also judges whether float is enough
@@ -29,7 +30,6 @@ anything else is refused unless ``force`` (:mod:`ude_design.outdir`).
 
 from __future__ import annotations
 
-import json
 import time
 import warnings
 from dataclasses import replace
@@ -41,9 +41,11 @@ from .report.figures import case_figure
 from .sim.metrics import case_metrics
 from .pipeline import design_of
 from .model.plantfile import load_plant_file
+from .jsonout import document, dumps
 from .outdir import check_output_target, output_folder
 from .report.cases import CaseOutcome, _output_units, eigen_table, metrics_table
 from .report.design_figures import design_figures
+from .report.html import write_report_html
 from .sim.scenario import scenario_from_table, with_duration
 from .sim.simulate import simulate
 from .design import structures
@@ -105,7 +107,7 @@ def _run_stages(pf, d, st, scenario, settings, out, final, target, progress, sta
                 t_start, precisions=("double", "float")) -> dict:
     name = pf.plant.name
     an = d.analysis
-    (out / "design.json").write_text(json.dumps(design_dict(d, st), indent=2, allow_nan=False) + "\n")
+    (out / "design.json").write_text(dumps("design", design_dict(d, st)))
 
     stage(f"generate C ({', '.join(precisions)})")
     t0 = time.perf_counter()
@@ -148,7 +150,7 @@ def _run_stages(pf, d, st, scenario, settings, out, final, target, progress, sta
     case_figure(d, res, fig, f"{name}: {scenario.title} ({d.structure})")
     timings["simulate"] = time.perf_counter() - t0
     design_figs = design_figures(d, st, out, stem=name)
-    (out / "metrics.json").write_text(json.dumps([met], indent=2, allow_nan=False) + "\n")
+    (out / "metrics.json").write_text(dumps("metrics", {"cases": [met]}))
 
     verification = {
         "host": {p: r.to_dict() for p, r in host.items()},
@@ -160,7 +162,7 @@ def _run_stages(pf, d, st, scenario, settings, out, final, target, progress, sta
     replay = host["float"].replay if "float" in host else None
     float_ok = None if replay is None or not replay.ran else replay.passed
     float_reason = "; ".join(f[len("replay "):] for f in replay.failed) if replay is not None else ""
-    (out / "verification.json").write_text(json.dumps(verification, indent=2, allow_nan=False) + "\n")
+    (out / "verification.json").write_text(dumps("verification", verification))
     passed = all(r.passed for r in host.values()) and (target_result is None or target_result.passed)
     verdict = run_verdict(d, st, host=host, target=target_result,
                           target_diverged=bool(target_result is not None
@@ -173,13 +175,14 @@ def _run_stages(pf, d, st, scenario, settings, out, final, target, progress, sta
     (out / "report.md").write_text(_report_md(pf, d, st, o, host, target_result, target_note,
                                               scenario, verdict, fig.name,
                                               [p.name for p in design_figs]))
+    write_report_html(out, f"ude-design run: {name} ({d.structure})")
 
     total = time.perf_counter() - t_start
     summary = {
         "verdict": verdict.verdict, "reasons": list(verdict.reasons),
         "name": name, "structure": d.structure, "relative_degree": list(an.relative_degree),
         "gains": g,
-        "eigenvalues": {k: fmt_eigs(v) for k, v in st.eigenvalue_sets().items()},
+        "eigenvalues": {k: None if v is None else list(v) for k, v in st.eigenvalue_sets().items()},
         "stable": st.stable, "verdict_sets": list(st.verdict_sets),
         "margins": st.margins, "checks": [dict(c) for c in st.checks],
         "verification_passed": passed, "target": target_note, "precisions": list(precisions),
@@ -187,7 +190,8 @@ def _run_stages(pf, d, st, scenario, settings, out, final, target, progress, sta
                                         "rms_d_error", "verdict")},
         "out_dir": str(final), "seconds": total, "timings": timings,
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    summary = document("summary", summary)
+    (out / "summary.json").write_text(dumps("summary", summary))
     progress("")
     progress(f"{name}: {d.structure}, relative degree {list(an.relative_degree)}")
     progress(f"  gains: m = {g['m']}, L = {g['L']}, tau = {g['tau']}, b0 = {g['b0']}")
@@ -198,7 +202,7 @@ def _run_stages(pf, d, st, scenario, settings, out, final, target, progress, sta
         if st.stable[key] is None:
             progress(f"  {(label + extra + ':'):<{width + 6}} not defined")
             continue
-        progress(f"  {(label + extra + ':'):<{width + 6}} {summary['eigenvalues'][key]}"
+        progress(f"  {(label + extra + ':'):<{width + 6}} {fmt_eigs(st.eigenvalue_sets()[key])}"
                  f"{'' if st.stable[key] else '  [UNSTABLE]'}")
     progress("  verification: host " + ", ".join(
         f"{p} pass" if r.passed else f"{p} FAIL ({'; '.join(r.failed)})" for p, r in host.items()))
@@ -214,7 +218,7 @@ def _run_stages(pf, d, st, scenario, settings, out, final, target, progress, sta
              f"transient {g4(m_['max_abs_error_after_transient'])} ({met['window']}), RMS e "
              f"{g4(m_['rms_error'])}, peak |u| {g4(m_['peak_abs_u'])}, RMS(d - d_hat) "
              f"{g4(m_['rms_d_error'])}: {m_['verdict']}")
-    progress(f"  files: {final}/ (report.md, summary.json, design.json, metrics.json, "
+    progress(f"  files: {final}/ (report.md, report.html, summary.json, design.json, metrics.json, "
              f"verification.json, {', '.join(f'c/{p}/' for p in precisions)})")
     progress(f"  done in {total:.1f} s")
     progress(f"verdict: {verdict.verdict}")

@@ -24,6 +24,7 @@ from ..design import structures
 from ..design.controller import output_unit
 from ..errors import CodegenError, require
 from ..inert import c_text, check_c_file
+from ..jsonout import dumps
 from .buildfiles import cmake_fragment, example_main
 from .graph import ControllerGraph, build_graph
 from .refgen import reference_files
@@ -219,7 +220,7 @@ def generate_library(design: Design, precision: str = "double",
     files = {
         f"{name}.h": hdr,
         f"{name}.c": src,
-        "manifest.json": json.dumps(facts, indent=2, sort_keys=True) + "\n",
+        "manifest.json": dumps("manifest", facts, sort_keys=True),
         f"{name}.mk": _makefile(name, precision),
         f"{name}.cmake": cmake_fragment(name, precision),
         "example_main.c": example_main(design, name, precision),

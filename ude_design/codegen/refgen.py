@@ -144,7 +144,7 @@ class ReferenceFilter:
         """
         return {"sample_time": self.sample_time, "outputs": [
             {"output": c.output, "relative_degree": c.lam, "ref_offset": c.offset, "rule": c.rule,
-             "poles": [[p.real, p.imag] if p.imag else p.real for p in c.poles],
+             "poles": [[complex(p).real, complex(p).imag] for p in c.poles],
              "coefficients": [float(v) for v in c.coeffs],
              "Ad": [list(r) for r in c.Ad], "Bd": list(c.Bd)} for c in self.channels]}
 

@@ -22,6 +22,8 @@ The nonlinear sampled-data loop itself (plant simulated, controller stepped) is
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import control
 import numpy as np
 import sympy as sp
@@ -31,6 +33,9 @@ from . import structures
 from .discretize import numeric_pair
 from .linear import closed_loop, linear_controller_at, linear_plant_at
 from .stability import _sampled_parts, discrete_loop_at_input, loop_at_input
+
+if TYPE_CHECKING:
+    from .spec import Design
 
 __all__ = ["KINDS", "to_control"]
 
@@ -73,7 +78,7 @@ def _output_matrix(design, which: str, x) -> np.ndarray:
         len(plant.outputs), plant.n)
 
 
-def to_control(design, kind: str = "closed_loop", *, plant: str = "nominal",
+def to_control(design: Design, kind: str = "closed_loop", *, plant: str = "nominal",
                sampled: bool = False, input: int | str = 0) -> control.StateSpace:
     """A python-control ``StateSpace`` of the design, linearised (module docstring).
 

@@ -28,12 +28,14 @@ from typing import Callable, Sequence
 
 from ..design.load import design_of
 from ..design.stability import SET_LABELS, analyze_stability
+from ..jsonout import dumps
 from ..sim.metrics import case_metrics
 from ..sim.scenario import Scenario, cases_from_table, scenario_from_table, with_duration
 from ..sim.simulate import simulate
 from .design_figures import design_figures
 from .eigensets import set_label, set_style
 from .figures import case_figure
+from .html import write_report_html
 from .summary import fmt_eigs
 
 __all__ = ["CaseOutcome", "DesignEntry", "run_cases", "write_report", "paper_report",
@@ -332,7 +334,8 @@ def write_report(out_dir: Path, sections: list, *, title: str,
     if warns:
         lines += ["## Warnings", "", *notes_once(warns), ""]
     (out_dir / "report.md").write_text("\n".join(lines) + "\n")
-    (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, allow_nan=False) + "\n")
+    write_report_html(out_dir, lines[0].lstrip("# ") if lines else "ude-design report")
+    (out_dir / "metrics.json").write_text(dumps("metrics", {"cases": metrics}))
     return out_dir / "report.md"
 
 

@@ -53,6 +53,7 @@ from typing import Any
 import numpy as np
 
 from ... import __version__
+from ...jsonout import dumps
 from ...errors import OutputError, SimulationError, UdeDesignError
 from ...model.plantfile import PlantFile, load_plant_file, parse_plant_file, resolve_plant_source
 from ...outdir import (MANIFEST, atomic_write, check_output_target, record_entries,
@@ -213,8 +214,8 @@ def _write_text(path: Path, text: str, out: Path) -> None:
     atomic_write(path, lambda tmp: tmp.write_text(text))
 
 
-def _write_json(path: Path, obj, out: Path) -> None:
-    _write_text(path, json.dumps(obj, allow_nan=False, separators=(",", ":")) + "\n", out)
+def _write_json(path: Path, name: str, obj, out: Path) -> None:
+    _write_text(path, dumps(name, obj, indent=None, separators=(",", ":")), out)
 
 
 def chunk_hash(settings_hash: str, cid: int, records: list) -> str:
@@ -342,13 +343,13 @@ def _open_checkpoint(out: Path, prep: Prepared, plan: list, resume: bool) -> dic
             cdir.mkdir(exist_ok=True)
         except OSError as exc:
             raise write_failure(exc, cdir) from None
-    _write_json(meta_path, {"settings_hash": prep.settings_hash, "chunks": nchunks,
+    _write_json(meta_path, "campaign", {"settings_hash": prep.settings_hash, "chunks": nchunks,
                             "complete": False, "spec": prep.spec.to_dict()}, out)
     return done
 
 
 def _save_chunk(out: Path, prep: Prepared, cid: int, records: list) -> None:
-    _write_json(_ckpt_dir(out) / f"chunk-{cid:05d}.json",
+    _write_json(_ckpt_dir(out) / f"chunk-{cid:05d}.json", "chunk",
                 {"settings_hash": prep.settings_hash, "chunk": cid, "records": records,
                  "sha256": chunk_hash(prep.settings_hash, cid, records)}, out)
 
@@ -792,8 +793,8 @@ def _finish(prep, out, plan, done, pending, bar, t_start, t_exec0, t_lin, lin_ra
     doc = {"summary": summary, "linear_boundary": boundary, "samples": records}
     meta_path = _ckpt_dir(out) / "campaign.json"
     try:
-        _write_json_pretty(out / "robustness.json", doc, out)
-        _write_json(meta_path, {"settings_hash": prep.settings_hash, "chunks": len(plan),
+        _write_json_pretty(out / "robustness.json", "robustness-results", doc, out)
+        _write_json(meta_path, "campaign", {"settings_hash": prep.settings_hash, "chunks": len(plan),
                                 "complete": True, "spec": spec.to_dict()}, out)
     except OutputError as exc:
         raise OutputError(f"{exc}; all {len(plan)} chunks are saved in {_ckpt_dir(out)}: make "
@@ -829,8 +830,8 @@ def _discard(out: Path, created: list) -> None:
             break
 
 
-def _write_json_pretty(path: Path, obj, out: Path) -> None:
-    _write_text(path, json.dumps(obj, indent=1, allow_nan=False) + "\n", out)
+def _write_json_pretty(path: Path, name: str, obj, out: Path) -> None:
+    _write_text(path, dumps(name, obj, indent=1), out)
 
 
 # ------------------------------------------------------------------ summary

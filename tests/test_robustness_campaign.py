@@ -1,6 +1,7 @@
 """Campaigns: determinism across workers and Dask, checkpoints and resume, the verb's rules."""
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -11,7 +12,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.stats import binomtest
 
 import robustness_plants as rp
 from ude_design.cli import main
@@ -99,12 +99,23 @@ def test_draws_depend_on_the_sample_index_only(mc_file):
     assert 0.0 <= u.min() and u.max() < 1.0 and abs(u.mean() - 0.5) < 0.01
 
 
-def test_intervals_against_scipy():
+def test_intervals_against_their_closed_forms():
+    """The intervals (scipy's binomtest) against their formulas written here: Wilson's
+    score interval, and Clopper-Pearson from the beta quantiles, whose ends at k = 0 and
+    k = n are 1 - (a/2)^(1/n) and (a/2)^(1/n) (a = 0.05)."""
+    from scipy.stats import beta, norm
+    z = float(norm.ppf(0.975))
     for k, n in ((0, 10), (3, 10), (37, 40), (40, 40), (512, 1000)):
-        ref_w = binomtest(k, n).proportion_ci(0.95, method="wilson")
-        ref_cp = binomtest(k, n).proportion_ci(0.95, method="exact")
-        assert wilson(k, n) == pytest.approx((ref_w.low, ref_w.high), abs=1e-12)
-        assert clopper_pearson(k, n) == pytest.approx((ref_cp.low, ref_cp.high), abs=1e-10)
+        p = k / n
+        den = 1 + z * z / n
+        centre, half = (p + z * z / (2 * n)) / den, z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+        assert wilson(k, n) == pytest.approx((max(0.0, centre - half), min(1.0, centre + half)),
+                                             abs=1e-12)
+        lo = 0.0 if k == 0 else float(beta.ppf(0.025, k, n - k + 1))
+        hi = 1.0 if k == n else float(beta.ppf(0.975, k + 1, n - k))
+        assert clopper_pearson(k, n) == pytest.approx((lo, hi), abs=1e-10)
+    assert clopper_pearson(0, 10)[1] == pytest.approx(1 - 0.025 ** 0.1, abs=1e-12)
+    assert clopper_pearson(40, 40)[0] == pytest.approx(0.025 ** (1 / 40), abs=1e-12)
 
 
 def test_resume_refuses_other_settings_and_unfinished_folders(mc_file, tmp_path, capsys):

@@ -1,7 +1,9 @@
 """Interval estimates and quantiles for the campaign summary.
 
 ``wilson``: the Wilson score interval; ``clopper_pearson``: the exact
-(Clopper-Pearson) interval from the beta distribution, both at 95 % by default.
+(Clopper-Pearson) interval from the beta distribution, both at 95 % by default. Both
+are ``scipy.stats.binomtest(k, n).proportion_ci`` (methods ``"wilson"`` and
+``"exact"``); these names keep the campaign's summary keys and check ``n``.
 """
 
 from __future__ import annotations
@@ -9,7 +11,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.stats import beta, norm
+from scipy.stats import binomtest
 
 __all__ = ["wilson", "clopper_pearson", "quantiles"]
 
@@ -18,22 +20,16 @@ def wilson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
     """Wilson score interval of a binomial proportion ``k / n``."""
     if n <= 0:
         raise ValueError("n must be positive")
-    z = float(norm.ppf(0.5 + level / 2))
-    p = k / n
-    den = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / den
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return max(0.0, centre - half), min(1.0, centre + half)
+    ci = binomtest(int(k), int(n)).proportion_ci(confidence_level=level, method="wilson")
+    return max(0.0, float(ci.low)), min(1.0, float(ci.high))
 
 
 def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
     """Exact (Clopper-Pearson) interval of a binomial proportion ``k / n``."""
     if n <= 0:
         raise ValueError("n must be positive")
-    a = 1 - level
-    lo = 0.0 if k == 0 else float(beta.ppf(a / 2, k, n - k + 1))
-    hi = 1.0 if k == n else float(beta.ppf(1 - a / 2, k + 1, n - k))
-    return lo, hi
+    ci = binomtest(int(k), int(n)).proportion_ci(confidence_level=level, method="exact")
+    return float(ci.low), float(ci.high)
 
 
 def quantiles(values) -> dict | None:

@@ -135,3 +135,28 @@ def test_a_bad_table_value_is_refused_under_an_override(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["error: [robustness].samples must be an integer >= 1, got '10'"]
     assert not (tmp_path / "o").exists()
+
+
+def test_figures_follow_the_shared_style_and_log_maps_have_labelled_ticks(tmp_path):
+    """6.5 in wide at 200 dpi (1300 px PNGs), the shared fonts; a log axis spanning
+    less than a decade (b from 1 to 4) still has labelled major ticks, at 1, 2 and 4 or 5."""
+    from PIL import Image
+    from ude_design.report.style import DPI, RC, WIDTH_IN
+    r = _run(tmp_path, "[robustness.grid]\n"
+                       "b = { min = 1.0, max = 4.0, points = 3, scale = \"log\" }\n"
+                       "b_ratio = { min = 0.8, max = 1.2, points = 2 }")
+    fig = grid2d_figure(r)
+    assert tuple(fig.get_size_inches()) == (WIDTH_IN, pytest.approx(3.2))
+    ax = fig.axes[0]
+    fig.canvas.draw()
+    lo, hi = ax.get_xlim()
+    shown = [(t.get_text(), v) for t, v in zip(ax.get_xticklabels(), ax.get_xticks())
+             if lo <= v <= hi and t.get_text()]
+    assert [s for s, _ in shown] == ["1", "2"] or [s for s, _ in shown][:2] == ["1", "2"], shown
+    assert ax.title.get_fontsize() == RC["axes.titlesize"]
+    plt.close(fig)
+    pngs = [p for p in write_report(r) if p.suffix == ".png"]
+    assert len(pngs) == 2                       # the map and the worst sample
+    for p in pngs:
+        with Image.open(p) as im:
+            assert im.size[0] == round(WIDTH_IN * DPI), (p.name, im.size)

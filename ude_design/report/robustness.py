@@ -25,7 +25,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .figures import PANELS  # noqa: E402
-from .style import INERT_TEXT  # noqa: E402
+from .style import WIDTH_IN, figure_style, save_figure  # noqa: E402
 from ..design import structures  # noqa: E402
 
 __all__ = ["write_report", "grid1d_figure", "grid2d_figure", "montecarlo_figure", "worst_figure",
@@ -94,12 +94,24 @@ def _plot_value(samples, key):
     return np.where(np.isfinite(v) & (v > 0), v, top), top
 
 
+def _styled(draw):
+    """``draw`` inside :func:`~ude_design.report.style.figure_style` (the shared fonts)."""
+    import functools
+
+    @functools.wraps(draw)
+    def styled(result):
+        with figure_style():
+            return draw(result)
+    return styled
+
+
+@_styled
 def grid1d_figure(result):
     """Metrics against the one grid axis, verdict colours, linear boundary (module docstring)."""
     s = result.samples
     name = result.summary["axes"][0]["name"]
     x = np.array([r["parameters"][name] for r in s])
-    fig, axes = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
+    fig, axes = plt.subplots(2, 1, figsize=(WIDTH_IN, 5.2), sharex=True)
     b = result.boundary or {}
     for ax, (key, _) in zip(axes, METRICS):
         v, top = _plot_value(s, key)
@@ -120,11 +132,11 @@ def grid1d_figure(result):
         ax.set_yscale("log")
         ax.set_ylabel(_metric_label(result, key))
         ax.grid(True, alpha=0.3, which="both")
-    _legend(axes[0], fontsize=8, loc="best")
+    _legend(axes[0], loc="best")
     axes[-1].set_xlabel(axis_label(result, name))
     if result.summary["axes"][0]["scale"] == "log":
         axes[-1].set_xscale("log")
-    fig.suptitle(f"{result.summary['plant']}: {name} grid, case {result.summary['case']}", fontsize=11)
+    fig.suptitle(f"{result.summary['plant']}: {name} grid, case {result.summary['case']}")
     fig.tight_layout()
     return fig
 
@@ -140,6 +152,16 @@ def _edges(v: np.ndarray, log: bool) -> np.ndarray:
     return np.concatenate([[2 * v[0] - mid[0]], mid, [2 * v[-1] - mid[-1]]])
 
 
+def _log_ticks(axis) -> None:
+    """Readable ticks on a log axis of a map: labels at 1, 2 and 5 times the powers of ten
+    (a grid spanning less than a decade still gets labelled ticks), in plain numbers."""
+    axis.set_major_locator(matplotlib.ticker.LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+    axis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}"))
+    axis.set_minor_locator(matplotlib.ticker.LogLocator(base=10, subs="auto"))
+    axis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+
+
+@_styled
 def grid2d_figure(result):
     """Heat maps over the two grid axes, with the nominal point and the linear boundary."""
     s = result.samples
@@ -148,7 +170,7 @@ def grid2d_figure(result):
     v1 = np.unique([r["parameters"][n1] for r in s])
     v2 = np.unique([r["parameters"][n2] for r in s])
     log1, log2 = axd[0]["scale"] == "log", axd[1]["scale"] == "log"
-    fig, axes = plt.subplots(1, 2, figsize=(12, 5))
+    fig, axes = plt.subplots(1, 2, figsize=(WIDTH_IN, 3.2))
     b = result.boundary or {}
     for ax, (key, _) in zip(axes, METRICS):
         Z = _values(s, key).reshape(len(v1), len(v2))
@@ -178,23 +200,24 @@ def grid2d_figure(result):
             ax.plot([p1], [p2], marker="*", ms=14, c="w", mec="k", ls="none", label="nominal")
         if log1:
             ax.set_xscale("log")
-            ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+            _log_ticks(ax.xaxis)
         if log2:
             ax.set_yscale("log")
-            ax.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+            _log_ticks(ax.yaxis)
         ax.set_xlabel(axis_label(result, n1))
         ax.set_ylabel(axis_label(result, n2))
-        ax.set_title(dict(METRICS)[key], fontsize=10)
-        _legend(ax, fontsize=7, loc="best", facecolor="0.85")
-    fig.suptitle(f"{result.summary['plant']}: {n1} x {n2}, case {result.summary['case']}", fontsize=11)
+        ax.set_title(dict(METRICS)[key])
+        _legend(ax, loc="best", facecolor="0.85")
+    fig.suptitle(f"{result.summary['plant']}: {n1} x {n2}, case {result.summary['case']}")
     fig.tight_layout()
     return fig
 
 
+@_styled
 def montecarlo_figure(result):
     """Empirical CDFs of the error after the transient and of peak ``|u|``."""
     s = result.samples
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
+    fig, axes = plt.subplots(1, 2, figsize=(WIDTH_IN, 3.0))
     n = len(s)
     for ax, (key, _) in zip(axes, METRICS):
         for label, sel, style in (("all samples", lambda r: True, dict(color="0.5", lw=2.5)),
@@ -209,22 +232,23 @@ def montecarlo_figure(result):
         ax.set_ylabel("fraction of samples (empirical CDF)")
         ax.set_ylim(0, 1.02)
         ax.grid(True, alpha=0.3, which="both")
-        _legend(ax, fontsize=8, loc="lower right")
+        _legend(ax, loc="lower right")
     sm = result.summary
     ci = sm.get("stable_ci95")
     sub = f"P(stable) = {sm['stable_fraction']:.3f}" + (f", 95 % CI [{ci[0]:.3f}, {ci[1]:.3f}]" if ci else "")
-    fig.suptitle(f"{sm['plant']}: Monte Carlo, {n} samples, case {sm['case']}: {sub}", fontsize=11)
+    fig.suptitle(f"{sm['plant']}: Monte Carlo, {n} samples, case {sm['case']}: {sub}")
     fig.tight_layout()
     return fig
 
 
+@_styled
 def worst_figure(result):
     """The worst sample in the four-panel layout of :mod:`ude_design.report.figures`."""
     w = result.worst
     plant = result.prepared.pf.plant
     t = w["t"]
     k = max(1, len(t) // 2500)
-    fig, axes = plt.subplots(2, 2, figsize=(10, 7), sharex=True)
+    fig, axes = plt.subplots(2, 2, figsize=(WIDTH_IN, 4.8), sharex=True)
     (a, b), (c, d) = axes
     for i, name in enumerate(plant.output_names):
         unit = plant.unit(name)
@@ -246,15 +270,15 @@ def worst_figure(result):
         c.plot(t[::k], w["u"][::k, j], label=str(u))
         c.set_ylabel(f"{u} ({unit})" if unit else str(u))
     for ax, label in zip((a, b, c, d), PANELS):
-        ax.set_title(label, fontsize=10)
+        ax.set_title(label)
         ax.grid(True, alpha=0.3)
-        _legend(ax, fontsize=8, loc="best")
+        _legend(ax, loc="best")
     for ax in (c, d):
         ax.set_xlabel("time (s)")
     if w["diverged"]:
         fig.text(0.5, 0.01, f"diverged at t = {t[-1]:.3f} s", ha="center", color="red")
     params = ", ".join(f"{n} = {v:.4g}" for n, v in w["parameters"].items())
-    fig.suptitle(f"worst sample #{w['index']} ({w['sim_verdict']}): {params}", fontsize=10)
+    fig.suptitle(f"worst sample #{w['index']} ({w['sim_verdict']}): {params}")
     fig.tight_layout()
     return fig
 
@@ -321,7 +345,7 @@ def write_report(result, out_dir: str | Path | None = None) -> list:
     out = Path(out_dir) if out_dir else Path(result.out_dir)
     sm = result.summary
     name = sm["plant"]
-    with matplotlib.rc_context(INERT_TEXT):
+    with figure_style():            # the shared look (fonts, lines; INERT_TEXT)
         figs = _figures(result, sm)
     # listed in the campaign folder's manifest before they are written (ude_design.outdir)
     # (with the temporary names of _atomic, so that a kill mid-write leaves nothing unlisted)
@@ -333,7 +357,7 @@ def write_report(result, out_dir: str | Path | None = None) -> list:
     for key, fig, _ in figs:
         p = out / f"{name}_robustness_{key}.png"
         try:
-            _atomic(p, lambda tmp, fig=fig: fig.savefig(tmp, dpi=90, format="png"))
+            _atomic(p, lambda tmp, fig=fig: save_figure(fig, tmp, "png"))
         finally:
             plt.close(fig)
         paths.append(p)

@@ -86,14 +86,16 @@ def check_format(fmt: str) -> str:
     return fmt
 
 
-def save_figure(fig: Figure, path: str | Path) -> Path:
-    """Write ``fig`` to ``path`` (PNG or SVG by the suffix) and return the path.
+def save_figure(fig: Figure, path: str | Path, fmt: str | None = None) -> Path:
+    """Write ``fig`` to ``path`` (PNG or SVG by the suffix, or ``fmt``) and return the path.
 
     Parameters
     ----------
     fig : matplotlib.figure.Figure
     path : str or Path
         ``*.png`` (palette PNG at :data:`DPI`) or ``*.svg``.
+    fmt : str, optional
+        ``"png"`` or ``"svg"`` whatever the suffix (a temporary name).
 
     Returns
     -------
@@ -105,7 +107,7 @@ def save_figure(fig: Figure, path: str | Path) -> Path:
         A suffix other than ``.png`` or ``.svg``.
     """
     path = Path(path)
-    fmt = check_format(path.suffix.lstrip(".").lower())
+    fmt = check_format(fmt or path.suffix.lstrip(".").lower())
     with figure_style(), warnings.catch_warnings():
         # layout warnings are about looks, not results; nothing reaches stderr
         warnings.simplefilter("ignore", UserWarning)

@@ -9,7 +9,7 @@ import control
 import numpy as np
 import pytest
 
-from ude_design import to_control
+from ude_design import to_control as _to_control
 from ude_design.errors import DesignError
 from ude_design.pipeline import load_design
 
@@ -39,6 +39,16 @@ observer = { poles = [-40.0, -40.0] }
 sample_time = 0.01
 """
 A_, B_, T_ = 9.0, 2.0, 0.01
+_MODELS: dict = {}
+
+
+def to_control(design, kind="closed_loop", **kw):
+    """``ude_design.to_control``, each model made once for the module (they are
+    immutable; each call finds the loop's equilibrium and builds the CasADi functions)."""
+    key = (id(design), kind, tuple(sorted(kw.items())))
+    if key not in _MODELS:
+        _MODELS[key] = (design, _to_control(design, kind, **kw))
+    return _MODELS[key][1]
 
 
 @pytest.fixture(scope="module")
@@ -121,7 +131,7 @@ def test_the_closed_loop_poles_are_the_stability_sets(pendulum):
 def test_a_discrete_time_structure_has_only_sampled_models(builtin_design):
     _, d, st = builtin_design("wing-rock", structure="iol_tdc")
     with pytest.raises(DesignError, match="sampled=True"):
-        to_control(d)
+        _to_control(d)
     cl = to_control(d, sampled=True)
     assert cl.dt == d.sample_time
     assert_same_eigs(control.poles(cl), st.discrete_nominal_plant, rel=1e-7)
@@ -135,4 +145,4 @@ def test_a_discrete_time_structure_has_only_sampled_models(builtin_design):
 ])
 def test_bad_arguments_are_named(pendulum, kw, match):
     with pytest.raises(DesignError, match=match):
-        to_control(pendulum[1], **kw)
+        _to_control(pendulum[1], **kw)

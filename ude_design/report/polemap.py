@@ -208,7 +208,9 @@ def draw_pole_map(design, stability):
     zoom = bool(slow) and len(slow) < len(points)
     height = 4.3 if zoom else 4.6
     with figure_style():
-        fig = new_figure(height, WIDTH_IN if zoom else 0.8 * WIDTH_IN)
+        # full width either way: the two-column legend below needs it (at 0.8 of it, the
+        # single panel's legend was cut off at both sides)
+        fig = new_figure(height, WIDTH_IN)
         axes = fig.subplots(1, 2) if zoom else [fig.subplots(1, 1)]
         _s_panel(axes[0], sets, req, zeta, arrows, _limits(points), True)
         axes[0].set_title("all eigenvalues")

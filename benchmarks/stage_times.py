@@ -100,7 +100,8 @@ def main(argv=None) -> int:
     analyze_stability(d)
     record("full_stability", time.perf_counter() - t, "the whole stability analysis (in process)")
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(res, indent=2) + "\n")
+    from ude_design.jsonout import dumps
+    args.out.write_text(dumps("benchmark", {"benchmark": "stage_times", **res}))
     print(f"wrote {args.out}")
     return 0
 

@@ -162,8 +162,17 @@ def main(argv=None) -> int:
         print(f"{o['plant']}: {o['before']} -> {o['after']}, constraints "
               f"{'met' if o['feasible'] else 'not met: ' + '; '.join(o['binding'])} "
               f"({o['seconds_cpu']:.1f} s CPU)")
-    Path(args.out).write_text(json.dumps({"wing_rock": wr, "beyond_the_paper": others}, indent=2,
-                                         default=float) + "\n")
+    from ude_design.jsonout import dumps
+    def finite(v):      # a diverged case's tracking (inf) is written as null
+        if isinstance(v, float) and not math.isfinite(v):
+            return None
+        if isinstance(v, dict):
+            return {k: finite(x) for k, x in v.items()}
+        if isinstance(v, list):
+            return [finite(x) for x in v]
+        return v
+    body = finite(json.loads(json.dumps({"wing_rock": wr, "beyond_the_paper": others}, default=float)))
+    Path(args.out).write_text(dumps("benchmark", {"benchmark": "tune_goals", **body}))
     print(f"wrote {args.out}")
     return 0
 

@@ -37,6 +37,8 @@ PUBLIC = {
     "ude_design.sim.robustness.campaign": ["run_campaign"],
     "ude_design.compare": ["compare"],
     "ude_design.tune.tuner": ["tune_design"],
+    "ude_design.design.control_models": ["to_control"],
+    "ude_design.jsonout": ["document", "dumps", "encode", "schema_id"],
 }
 
 

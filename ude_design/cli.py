@@ -21,17 +21,10 @@ from .errors import UdeDesignError
 __all__ = ["main"]
 
 
-def _print_json(obj) -> None:
-    print(json.dumps(obj, indent=2, sort_keys=False, allow_nan=False, default=_json_default))
-
-
-def _json_default(value):
-    import numpy as np
-    if isinstance(value, (np.floating, np.integer)):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    raise TypeError(f"cannot serialise {type(value).__name__}")
+def _print_json(name: str, obj) -> None:
+    """Print the document ``name`` (:mod:`ude_design.jsonout`: its ``"schema"`` first)."""
+    from .jsonout import dumps
+    sys.stdout.write(dumps(name, obj))
 
 
 def _positive_float(text: str, option: str, error=None) -> float:
@@ -164,7 +157,7 @@ def _cmd_analyze(args) -> int:
     analysis = _analyze(pf)
     _clock(args).lap("analysis")
     if args.json:
-        _print_json(analysis.to_dict())
+        _print_json("analyze", analysis.to_dict())
     elif not _quiet(args):          # no verdict: -q prints nothing, the exit code answers
         print(analysis_text(analysis))
     return 0
@@ -271,7 +264,7 @@ def _cmd_design(args) -> int:
         body = design_dict(d, st)
         if figures is not None:
             body["figures"] = [str(f) for f in figures]
-        _print_json(body)
+        _print_json("design", body)
     elif _quiet(args):
         print("\n".join([f"linear verdict: {level}", *(f"  - {r}" for r in reasons)]))
     else:
@@ -322,7 +315,7 @@ def _cmd_generate(args) -> int:
     _clock(args).lap("write the files")
     if args.json:
         from .report.written import library_summary
-        _print_json(library_summary(lib, out, [p.name for p in written]))
+        _print_json("generate", library_summary(lib, out, [p.name for p in written]))
     elif not _quiet(args):
         print(f"wrote {len(written)} files to {out}/: " + ", ".join(p.name for p in written))
     _fail_warning(d, failing)
@@ -443,7 +436,7 @@ def _cmd_verify(args) -> int:
                 "replay": next((r["replay"] for r in dicts if r["replay"] is not None), None),
                 "results": dicts,
             }
-        _print_json(body)
+        _print_json("verify", body)
     elif _quiet(args):
         print("verdict: " + ("PASS" if passed else "FAIL (" + "; ".join(failed) + ")"))
     else:
@@ -571,7 +564,7 @@ def _cmd_report(args) -> int:
     # the figures it wrote (its manifest lists them), not pictures of the user's beside them
     figures = [f for f in json.loads((out / MANIFEST).read_text())["files"]
                if f.endswith(f".{args.figure_format}")]
-    print(f"wrote {out}/report.md, metrics.json and {len(figures)} figures ({len(outcomes)} cases) in "
+    print(f"wrote {out}/report.md, report.html, metrics.json and {len(figures)} figures ({len(outcomes)} cases) in "
           f"{time.perf_counter() - t0:.1f} s")
     return code
 
@@ -591,7 +584,7 @@ def _cmd_compare(args) -> int:
     code = _written_code({f"{r.structure}:{r.tuning}": row_verdict(r, res.scenarios)
                           for r in res.rows if r.error is None}, args, "the comparison")
     if args.json:
-        _print_json(body)
+        _print_json("compare", body)
     elif _quiet(args):          # each row's verdict
         from .compare import row_dict
         for r in res.rows:
@@ -644,7 +637,7 @@ def _cmd_target(args) -> int:
     _clock(args).lap("cross builds, PIL, size and timing")
     passed = all(c.passed for c in checks)
     if args.json:
-        _print_json({"boards": [c.to_dict() for c in checks]} if args.board == "all"
+        _print_json("target", {"boards": [c.to_dict() for c in checks]} if args.board == "all"
                     else checks[0].to_dict())
     elif _quiet(args):
         print("verdict: " + ("PASS" if passed else
@@ -711,7 +704,7 @@ def _cmd_robustness(args) -> int:
     code = _written_code({d.name: _linear_verdict(d, warn=bool(getattr(args, "strict", False)))[0]},
                          args, "the campaign")
     if args.json:
-        _print_json(sm)
+        _print_json("robustness", sm)
         return code
     ci = sm["stable_ci95"]
     if _quiet(args):        # a campaign's verdict: P(stable) in simulation
@@ -783,7 +776,7 @@ def _cmd_tune(args) -> int:
         out = res.to_dict()
         out["figure"] = str(figure)
         out["written_plant"] = None if written is None else str(written)
-        _print_json(out)
+        _print_json("tune", out)
         return 0
     if _quiet(args):
         print(f"tune {name}: {'PASS' if res.feasible else 'no design meets every constraint'}")

@@ -33,7 +33,7 @@ from .settings import GOALS, tune_settings
 
 __all__ = ["TuneResult", "tune", "tune_design", "full_check", "SCHEMA", "CpuBudget"]
 
-SCHEMA = "ude-design/tune/1"
+SCHEMA = "ude-design/tune/1"       # jsonout.schema_id("tune")
 RECHECKS = 3
 
 

@@ -131,8 +131,8 @@ def test_compare_wing_rock(tmp_path, capsys):
     files = sorted(p.name for p in out.iterdir())
     assert "compare.json" in files and "compare.md" in files
     assert sum(f.endswith(".png") for f in files) == len(body["scenarios"])
-    on_disk = json.loads((out / "compare.json").read_text())
-    assert on_disk.pop("schema") == "ude-design/compare/1" and on_disk == body
+    on_disk = json.loads((out / "compare.json").read_text())     # what --json printed
+    assert on_disk["schema"] == body["schema"] == "ude-design/compare/1" and on_disk == body
 
 
 @pytest.mark.arm

@@ -441,3 +441,102 @@ def test_budget_cpu_picks_a_longer_sample_time(tmp_path):
         warnings.simplefilter("ignore")
         t = pil_verify(_design_of(path, res.design), sc, samples=64, board="mps2-an386").timing
     assert t.cpu_load_percent <= budget
+
+
+def _fake_tune(res):
+    """A stand-in for ``tune`` that reports the stages the search goes through (grid 1..3,
+    simulate 1..2, check) and returns an already tuned result: the CLI's progress lines are
+    judged without a second search."""
+    def fake(plant, *, progress=None, **kwargs):
+        best = SimpleNamespace(tracking=0.5, noise_gain=20.0)
+        calls = [("start", 0, 1, None)] + [("grid", i, 3, None) for i in (1, 2, 3)] + \
+            [("simulate", i, 2, best) for i in (1, 2)] + [("check", 1, 1, best)]
+        for c in calls:
+            if progress is not None:
+                progress(*c)
+        return res
+    return fake
+
+
+@pytest.mark.parametrize("flags", [[], ["-q"], ["--json"]])
+def test_cli_progress_on_stderr(spring, tmp_path, capsys, monkeypatch, flags):
+    """Progress goes to stderr while the search works (not a terminal here: the first and the
+    last line of each stage, the best so far once there is one); ``-q`` and ``--json`` print
+    none, and ``--json``'s stdout is the JSON document alone."""
+    import ude_design.tune as tune_pkg
+    path, res = spring
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(tune_pkg, "tune", _fake_tune(res))
+    rc, out, err = _cli(["tune", str(path), "--figure", str(tmp_path / "f.svg"), *flags], capsys)
+    assert rc == 0
+    if flags:
+        assert err == ""
+        if flags == ["--json"]:
+            assert json.loads(out)["schema"] == "ude-design/tune/1"
+        else:
+            assert out == "tune spring: PASS\n"
+        return
+    assert err.splitlines() == [
+        "tune spring: start 0/1",
+        "tune spring: grid 1/3",
+        "tune spring: grid 3/3",
+        "tune spring: simulate 1/2; best: tracking 0.5, noise gain 20",
+        "tune spring: simulate 2/2; best: tracking 0.5, noise gain 20",
+        "tune spring: check 1/1; best: tracking 0.5, noise gain 20"]
+    assert "result:" in out
+
+
+class _ShortfallEvaluator:
+    """A stand-in evaluator on two knobs per channel of two channels (unit coordinates): a
+    candidate is feasible when ``spread[0] >= 0.95`` and ``spread[1] <= 0.05``, its shortfall
+    the distance to those bounds, its tracking ``bandwidth[0]`` (lower is better). The
+    channels must part: every grid point (channels moved together) misses by 0.9 or more."""
+
+    def __init__(self):
+        self.count = 0
+
+    def evaluate(self, point, table, simulate):
+        from ude_design.tune.evaluator import Evaluation
+        self.count += 1
+        short = {"spread[0]": max(0.0, 0.95 - table["spread[0]"]),
+                 "spread[1]": max(0.0, table["spread[1]"] - 0.05)}
+        viol = {k: {"value": table[k], "limit": 1.0, "short": s, "unit": ""}
+                for k, s in short.items() if s > 0}
+        feasible = not viol
+        return Evaluation(point=dict(point), table=dict(table), designed=True, feasible=feasible,
+                          violations=viol, noise_gain=1.0,
+                          tracking=table["bandwidth[0]"] if feasible and simulate else None,
+                          simulated=feasible and simulate)
+
+    def add_tracking(self, e):
+        from dataclasses import replace as _replace
+        return _replace(e, tracking=e.table["bandwidth[0]"], simulated=True)
+
+
+def test_infeasible_compass_search_budget_grows_with_the_knobs():
+    """Four knobs (two per channel) whose feasible corner needs the channels to part: the
+    compass search reaches it from the grid in 40 candidates (4 steps of 1/8 up in
+    spread[0] at 3 candidates each, 4 down in spread[1] at 7 each, counted by hand from the
+    polling order), more than a fixed budget of 24 allows. The budget per knob finds it."""
+    from ude_design.tune.knobs import Knob
+    from ude_design.tune.search import search
+    knobs = tuple(Knob(name, ch, 0.5, 0.0, 1.0, "linear")
+                  for ch in (0, 1) for name in ("bandwidth", "spread"))
+
+    class Space:
+        continuous = knobs
+        categorical = ()
+
+        def combos(self):
+            return [{}]
+
+        def table(self, point):
+            return {k.label: float(point.get(k.label, k.start)) for k in knobs}
+
+    space, ev = Space(), _ShortfallEvaluator()
+    start = ev.evaluate({}, space.table({}), simulate=False)
+    res = search(space, ev, "tracking", start)
+    assert res.feasible
+    assert res.chosen.table["spread[0]"] >= 0.95 and res.chosen.table["spread[1]"] <= 0.05
+    # the goal then moves bandwidth[0] down from 0.5 (its tracking)
+    assert res.chosen.table["bandwidth[0]"] < 0.5

@@ -13,8 +13,11 @@
    :data:`MIN_STEP` or :data:`MAX_REFINE` candidates were judged. When no candidate
    is feasible yet, the same search minimises the summed shortfall
    (:meth:`~ude_design.tune.evaluator.Evaluation.badness`) from the least bad
-   candidate, for up to :data:`MAX_REFINE_INFEASIBLE` candidates, and turns to the
-   goal once a feasible one appears.
+   candidate, for up to :data:`MAX_REFINE_INFEASIBLE` candidates per continuous knob
+   (at least :data:`MAX_REFINE_INFEASIBLE_MIN`: a poll of ``n`` knobs costs up to
+   ``2 n`` candidates, and a MIMO design whose channels must part from the shared
+   grid needs several), and turns to the goal once a feasible one appears, for at
+   most :data:`MAX_REFINE` more.
 
 The front is every simulated feasible candidate that no other beats on both
 tracking and noise gain (:func:`pareto_front`).
@@ -36,7 +39,8 @@ __all__ = ["SearchResult", "search", "pareto_front", "GRID_POINTS"]
 GRID_POINTS = {"log": 5, "linear": 3}
 SIMULATED_FROM_GRID = 10
 MAX_REFINE = 16
-MAX_REFINE_INFEASIBLE = 24
+MAX_REFINE_INFEASIBLE = 16          # per continuous knob
+MAX_REFINE_INFEASIBLE_MIN = 24
 MIN_STEP = 1.0 / 32
 
 
@@ -155,7 +159,9 @@ def search(space, evaluator, goal: str, start, *, progress=None) -> SearchResult
     pool = [e for e in cache.values() if e.designed]
     best = min(pool, key=score) if pool else None
     refined = 0
-    limit = MAX_REFINE if best is not None and best.feasible else MAX_REFINE_INFEASIBLE
+    feasible_found = best is not None and best.feasible
+    limit = MAX_REFINE if feasible_found else \
+        max(MAX_REFINE_INFEASIBLE_MIN, MAX_REFINE_INFEASIBLE * len(space.continuous))
     if best is not None and space.continuous:
         combo = {k.label: best.point.get(k.label, k.start) for k in space.categorical}
         unit = {k.label: k.to_unit(best.point.get(k.label, k.start)) for k in space.continuous}
@@ -173,6 +179,11 @@ def search(space, evaluator, goal: str, start, *, progress=None) -> SearchResult
                     refined += 1
                     tell("refine", refined, limit)
                     f = score(e)
+                    if not feasible_found and e.feasible and e.simulated:
+                        # the first feasible point: the goal's search from here, as from a
+                        # feasible grid point
+                        feasible_found = True
+                        limit = min(limit, refined + MAX_REFINE)
                     if f < f_best:
                         f_best, unit, improved = f, u, True
                         break

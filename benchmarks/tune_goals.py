@@ -10,12 +10,12 @@
   whether it dominates the result (at least as good on the sampled gain and phase
   margins, the noise gain and the tracking, better on one);
 * **beyond the paper**: ``tune`` on examples whose default design is not PASS
-  (dc_motor, maglev, arm_friction by default): the linear verdict before and after,
-  whether every constraint holds, else what binds and by how much.
+  (dc_motor, maglev, arm_friction, two_link_arm by default): the linear verdict before
+  and after, whether every constraint holds, else what binds and by how much.
 
 Prints a summary and writes JSON (default benchmarks/results/tune_goals.json)::
 
-    python benchmarks/tune_goals.py [--plants dc_motor maglev arm_friction] [--out FILE]
+    python benchmarks/tune_goals.py [--plants dc_motor maglev ...] [--out FILE]
 """
 
 from __future__ import annotations
@@ -141,7 +141,8 @@ def beyond(plants) -> list:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--plants", nargs="*", default=["dc_motor", "maglev", "arm_friction"])
+    ap.add_argument("--plants", nargs="*", default=["dc_motor", "maglev", "arm_friction",
+                                                     "two_link_arm"])
     ap.add_argument("--out", default=str(HERE / "results" / "tune_goals.json"))
     args = ap.parse_args(argv)
     wr = wing_rock()

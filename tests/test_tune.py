@@ -540,3 +540,23 @@ def test_infeasible_compass_search_budget_grows_with_the_knobs():
     assert res.chosen.table["spread[0]"] >= 0.95 and res.chosen.table["spread[1]"] <= 0.05
     # the goal then moves bandwidth[0] down from 0.5 (its tracking)
     assert res.chosen.table["bandwidth[0]"] < 0.5
+
+
+def test_noise_limit_line_only_when_the_limit_binds():
+    """The result names the noise limit as binding only when no candidate meets every linear
+    constraint within it: with one that does (its simulation diverged), the limit is not
+    what stops the search (arm_friction: the start met them all at 767, and a noisier
+    candidate, 819.5, missed only the limit)."""
+    from ude_design.tune.evaluator import Evaluation
+    from ude_design.tune.tuner import noise_alone
+
+    def ev(viol, noise):
+        return Evaluation(point={}, table={}, designed=True, feasible=False,
+                          violations={k: {"value": 0, "limit": 1, "short": 1, "unit": ""}
+                                      for k in viol}, noise_gain=noise)
+    noisy = ev({"noise_gain"}, 819.5)
+    margin = ev({"phase_margin"}, 500.0)
+    line = noise_alone([margin, noisy, ev({"noise_gain"}, 900.0)], 767.0)
+    assert "has 819.5, 1.07x the limit 767" in line
+    assert noise_alone([ev({"simulation"}, 767.0), noisy], 767.0) == ""
+    assert noise_alone([margin], 767.0) == ""

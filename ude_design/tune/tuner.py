@@ -261,6 +261,22 @@ def _fallback_cap(table: dict, before: dict, evaluator) -> tuple:
     return None, ""
 
 
+def noise_alone(evaluations, cap: float) -> str:
+    """The line that says the noise limit binds on its own: the quietest candidate every
+    other linear constraint admits, and its noise gain against ``cap``; empty when a
+    candidate meets every linear constraint within the limit (then the limit is not what
+    stops the search: a simulation is) or when none misses the noise limit alone."""
+    linear_ok = any(x.designed and not set(x.violations) - {"simulation"} for x in evaluations)
+    only = [x.noise_gain for x in evaluations
+            if x.designed and x.noise_gain is not None and set(x.violations) == {"noise_gain"}]
+    if linear_ok or not only:
+        return ""
+    q = min(only)
+    return (f"noise gain limit: the quietest candidate that meets every other linear "
+            f"constraint has {q:.4g}, {q / cap:.3g}x the limit {cap:.4g} "
+            "([tune].noise_gain_max sets another)")
+
+
 def _binding(viol: dict) -> list:
     from .output import violation_text
     return [violation_text(k, v) for k, v in viol.items()]
@@ -392,14 +408,9 @@ def tune(plant: str | Path, *, goal: str | None = None, structure: str | None = 
         chosen = e
         after = full_check(pf, e.table, evaluator, budget=budget, cpu_cache={})
         binding = _binding(after["violations"])
-        # the noise limit alone: the quietest candidate every other linear constraint admits
-        only = [x.noise_gain for x in res.evaluations
-                if x.designed and x.noise_gain is not None and set(x.violations) == {"noise_gain"}]
-        if only:
-            q = min(only)
-            binding.append(f"noise gain limit: the quietest candidate that meets every other "
-                           f"linear constraint has {q:.4g}, {q / cap:.3g}x the limit {cap:.4g} "
-                           "([tune].noise_gain_max sets another)")
+        line = noise_alone(res.evaluations, cap)
+        if line:
+            binding.append(line)
     front = [{"tracking": e.tracking, "noise_gain": e.noise_gain,
               "gain_db": e.margins.get("gain_db") if e.margins else None,
               "phase_deg": e.margins.get("phase_deg") if e.margins else None,

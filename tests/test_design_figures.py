@@ -504,3 +504,97 @@ def test_z_plane_of_an_exact_design_ends_where_it_cannot_be_redesigned(tmp_path)
     assert 1 <= len(Ts) == len(Z) and Ts[0] == pytest.approx(d.sample_time)
     out = polemap.z_plane_map(d, st, tmp_path / "z.png")
     assert Path(out).stat().st_size > 0
+
+
+# ---------------------------------------------------------------------- unstable loop, band edge
+BEAM = """
+name = "beam"
+description = "A beam balanced upright (linearised): y'' = a y + F/J, open-loop unstable"
+[plant]
+states  = ["x", "v"]
+inputs  = ["F"]
+outputs = ["x"]
+[plant.units]
+x = "rad"
+F = "N m"
+[plant.dynamics]
+x = "v"
+v = "a*x + F/J"
+[plant.nominal]
+a = 400.0
+J = 0.5
+[design]
+structure = "observer_iol_udem"
+outer = { settling_time = 1.0, damping = 0.8 }
+observer = { poles = [-20.0, -20.0] }
+ude = { tau = 0.01, order = 1 }
+sample_time = 0.001
+discretization = "euler"
+"""
+
+MARK_LABELS = {"gain margin", "phase margin", "phase crossover", "gain crossover", "peak |S|"}
+
+
+def _labels(fig):
+    return {ln.get_label() for ax in fig.axes for ln in ax.get_lines()}
+
+
+def test_unstable_loop_figure_draws_no_margins(tmp_path):
+    """The observer at -20 is too slow for this beam: as for Fig. 5 of the paper the
+    estimator's loop is s^3 + 40 s^2 + 400 s + b2/tau with b1 = 40 + 0 (no y' term),
+    b2 = 400 + a = 800, and 40 * 400 < 800 / 0.01 fails Routh-Hurwitz. The figure draws
+    the curves and Nyquist's count, no margin, crossover or peak, and says why."""
+    b2_over_tau = (400 + 400.0) / 0.01
+    assert 40 * 400 < b2_over_tau
+    assert max(r.real for r in np.roots([1, 40, 400, b2_over_tau])) > 0
+    d, st = plant_design(tmp_path, BEAM, "beam")
+    fig, mg = frequency.draw_loop(d, st, 0)
+    assert mg.defined is False
+    assert not MARK_LABELS & _labels(fig)
+    ax_mag = fig.axes[0]
+    assert not [ln for ln in ax_mag.get_lines() if ln.get_linewidth() == 2.0]    # no bars
+    for ax in fig.axes[:4]:
+        leg = ax.get_legend()
+        if leg:
+            assert not MARK_LABELS & {t.get_text() for t in leg.get_texts()}
+    text = "\n".join(t.get_text() for t in fig.texts)
+    assert "unstable: margins are not defined" in text
+    assert "margin " not in text and "peak |S|" not in text and " dB" not in text
+    assert "closed-loop unstable (UNSTABLE)" in text
+
+
+def test_stable_loop_of_the_same_beam_keeps_its_margins(tmp_path):
+    """The same beam with the observer at -200: 400 * 40000 > (40000 + 400) / 0.01
+    (b1 = 400, b2 = 40000 + a), Routh-Hurwitz holds and the margins are marked."""
+    assert 400 * 40000 > (40000 + 400) / 0.01
+    d, st = plant_design(tmp_path, BEAM.replace("-20.0, -20.0", "-200.0, -200.0"), "beam")
+    fig, mg = frequency.draw_loop(d, st, 0)
+    assert mg.defined is True
+    assert {"phase margin", "gain margin"} <= _labels(fig)
+    assert "margins are not defined" not in "\n".join(t.get_text() for t in fig.texts)
+
+
+def test_no_peak_of_s_at_the_band_edge(tmp_path):
+    """iol_ude on a double integrator: |S| rises monotonically towards 1 (L strictly
+    proper: |S(jw)| -> 1) and is largest at the top of the band, where it has no peak:
+    nothing is marked there and the text says what |S| approaches."""
+    text = DOUBLE_INTEGRATOR.replace('structure = "iol"',
+                                     'structure = "iol_ude"\nude = { tau = 0.02, order = 1 }\n'
+                                     'discretization = "euler"')
+    d, st = plant_design(tmp_path, text, "dint_ude")
+    L = frequency.loop_transfer(st, 0)
+    assert not L.isdtime() and float(L.D[0, 0]) == 0.0
+    A, B, C = (np.asarray(x, float) for x in (L.A, L.B, L.C))
+
+    def S(w):
+        h = (C @ np.linalg.solve(1j * w * np.eye(A.shape[0]) - A, B))[0, 0]
+        return abs(1.0 / (1.0 + h))
+    ws = np.logspace(2, 4, 400)
+    vals = np.array([S(w) for w in ws])
+    assert np.all(np.diff(vals) > 0) and vals[-1] < 1.0 and S(1e7) == pytest.approx(1.0, abs=1e-6)
+    fig, mg = frequency.draw_loop(d, st, 0)
+    assert mg.peak_inside is False and mg.peak_sensitivity[1] == pytest.approx(1e4)
+    assert "peak |S|" not in _labels(fig)
+    lines = "\n".join(t.get_text() for t in fig.texts)
+    assert "no peak of |S| in the band: it approaches 1 (0 dB) at high frequency" in lines
+    assert "peak |S|" not in lines

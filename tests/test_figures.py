@@ -220,3 +220,56 @@ def test_unknown_format_is_refused(twin, tmp_path):
     d, res = twin
     with pytest.raises(ValueError, match="png, svg"):
         figures.case_figure(d, res, tmp_path / "x.jpg", "twin")
+
+
+# --------------------------------------------------------------------------- panel titles
+CART = """
+name = "cart"
+description = "A cart on a track (a double integrator in metres, driven by a force)"
+[plant]
+states  = ["x", "v"]
+inputs  = ["F"]
+outputs = ["x"]
+[plant.units]
+x = "m"
+v = "m/s"
+F = "N"
+[plant.dynamics]
+x = "v"
+v = "F/m"
+[plant.nominal]
+m = 2.0
+[design]
+structure = "STRUCTURE"
+outer = { settling_time = 1.0, damping = 0.8 }
+EXTRA
+sample_time = 0.001
+[simulation]
+duration = 0.3
+initial_state = { x = 0.1 }
+reference = { x = "0" }
+"""
+
+
+@pytest.mark.parametrize("structure, extra, titles", [
+    # an observer estimates y' and the UDE estimates d: both are named
+    ("observer_iol_udem", 'observer = { poles = [-100.0, -100.0] }\nude = { tau = 0.02, order = 1 }',
+     ["output and reference", "rate: actual and estimated", "control", "uncertainty d and estimate"]),
+    # the controller's y' is not plotted (iol_ude: the states are measured), d is estimated
+    ("iol_ude", "ude = { tau = 0.02, order = 1 }",
+     ["output and reference", "rate: actual", "control", "uncertainty d and estimate"]),
+    # nothing is estimated: no title says so
+    ("iol", "",
+     ["output and reference", "rate: actual", "control", "uncertainty d"]),
+])
+def test_panel_titles_name_only_what_is_estimated(tmp_path, structure, extra, titles):
+    text = CART.replace("STRUCTURE", structure).replace("EXTRA", extra)
+    d, res = run(tmp_path, text, f"cart_{structure}")
+    fig = figures.draw_case(d, res, "cart")
+    assert [ax.get_title() for ax in fig.axes] == titles
+    b, dd = fig.axes[1], fig.axes[3]
+    kind = titles[1].split("and ")[-1] if " and " in titles[1] else None
+    assert legend_texts(b) == ["x' actual"] + ([f"x' {kind}"] if kind else [])
+    assert legend_texts(dd) == (["d actual", "d estimated"] if d.estimates_d else ["d actual"])
+    if not d.estimates_d:
+        assert not any("estimate" in ax.get_title() for ax in fig.axes)

@@ -11,7 +11,6 @@ from matplotlib.contour import ContourSet
 import robustness_plants as rp
 from ude_design.report.robustness import (grid1d_figure, grid2d_figure, montecarlo_figure,
                                           worst_figure, write_report)
-from ude_design.report.figures import PANELS
 from ude_design.sim.robustness.campaign import run_campaign
 
 
@@ -89,7 +88,9 @@ def test_monte_carlo_figures_and_report(tmp_path):
     assert all(ax.get_lines() for ax in fig.axes)
     plt.close(fig)
     fig = worst_figure(r)
-    assert [ax.get_title() for ax in fig.axes] == list(PANELS)
+    # an observer design (observer_iol_udem): y' and d are both estimated
+    assert [ax.get_title() for ax in fig.axes] == ["output and reference", "rate: actual and estimated",
+                                                   "control", "uncertainty d and estimate"]
     assert all(ax.get_ylabel() for ax in fig.axes)
     assert all(ax.get_xlabel() == "time (s)" for ax in fig.axes[2:])
     plt.close(fig)

@@ -350,7 +350,12 @@ def test_figure_has_four_labelled_panels(case, tmp_path):
     fig = figures.draw_case(d, res, f"{plant}: {sc.title}")
     axes = fig.axes
     assert len(axes) == 4
-    assert [ax.get_title() for ax in axes] == list(figures.PANELS)
+    # (b) names what the controller knows of y' (an observer's estimate, a measurement,
+    # nothing plotted); (d) names d_hat only where the structure computes it
+    rate = {"observer_iol_udem": "rate: actual and estimated",
+            "iol_udem": "rate: actual and measured"}.get(d.structure, "rate: actual")
+    assert [ax.get_title() for ax in axes] == ["output and reference", rate, "control",
+                                               "uncertainty d and estimate"]
     unit = "rad"
     for ax in axes:
         assert ax.get_ylabel(), ax.get_title()

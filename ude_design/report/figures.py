@@ -30,12 +30,29 @@ import sympy as sp
 from ..model.plant import TIME
 from .style import WIDTH_IN, figure_style, new_figure, save_figure
 
-__all__ = ["case_figure", "draw_case", "PANELS", "MIMO_PANELS", "output_unit", "with_unit"]
+__all__ = ["case_figure", "draw_case", "PANELS", "MIMO_PANELS", "panel_titles", "output_unit",
+           "with_unit"]
 
+#: Panel titles of an observer design that estimates ``d`` (see :func:`panel_titles`).
 PANELS = ("output and reference", "rate: actual and estimated", "control", "uncertainty d and estimate")
 #: Column titles of the one-row-per-output layout (narrower panels).
 MIMO_PANELS = ("output and reference", "rate", "control", "d and estimate")
 MAX_POINTS = 2500
+
+
+def panel_titles(rate: str | None, estimates_d: bool, mimo: bool = False) -> tuple:
+    """The four panel titles, naming only what the controller estimates.
+
+    ``rate``: how the controller knows ``y'`` -- ``"estimated"`` (an observer),
+    ``"measured"``, or None (no second line in (b)); ``estimates_d``: it computes
+    ``d_hat``. Without an estimate the titles say ``rate: actual and measured`` or
+    ``rate: actual``, and ``uncertainty d`` (``d`` in the one-row-per-output layout).
+    """
+    if mimo:
+        return (MIMO_PANELS[0], MIMO_PANELS[1], MIMO_PANELS[2],
+                MIMO_PANELS[3] if estimates_d else "d")
+    return (PANELS[0], f"rate: actual and {rate}" if rate else "rate: actual", PANELS[2],
+            PANELS[3] if estimates_d else "uncertainty d")
 
 
 def output_unit(plant, i: int) -> str:
@@ -117,6 +134,9 @@ def draw_case(design, res, title: str):
         off += lam + 1
     rates = _true_rates(design, res)
     siso = m == 1
+    has_rate = any(r is not None and res.rate_estimate(i) is not None for i, r in enumerate(rates))
+    titles = panel_titles(("estimated" if design.uses_observer else "measured") if has_rate else None,
+                          design.estimates_d, mimo=not siso)
     with figure_style():
         if siso:
             fig = new_figure(5.0 if lams[0] > 1 else 6.0)
@@ -158,10 +178,8 @@ def draw_case(design, res, title: str):
                 d.plot(t, res.d_hat[:n:k, i], "--", label=f"{dname} estimated" if siso else "estimated")
             d.set_ylabel(with_unit(dname, _per_s(unit, lam)))
             for p, axis in ax.items():
-                if siso:
-                    axis.set_title(PANELS[p])
-                elif i == 0:
-                    axis.set_title(MIMO_PANELS[p])
+                if siso or i == 0:
+                    axis.set_title(titles[p])
                 if axis.get_legend_handles_labels()[0]:
                     axis.legend(loc="best", **({} if siso else {"fontsize": 7.5, "handlelength": 1.6}))
         for axis in bottom[0]:

@@ -17,7 +17,17 @@ convention ``L_j(s)``). One figure per input:
   imaginary axis and compresses large arcs) with the unit circle, the
   critical point, the phase-crossover points and the gain-crossover points;
 * sensitivity ``|S| = |1/(1 + L)|`` and complementary sensitivity ``|T| =
-  |L/(1 + L)|`` in dB, with the peak of ``|S|`` marked.
+  |L/(1 + L)|`` in dB, with the peak of ``|S|`` marked. Where ``|S|`` is largest
+  at an end of the band of a continuous loop (``iol_ude``: it rises towards
+  ``1/|1 + L(inf)|`` at high frequency), it has no peak there: nothing is
+  marked, and the text says what ``|S|`` approaches. A sampled loop's ``|S|`` at
+  ``pi/T`` is a peak (the response is mirrored there).
+
+An unstable loop has no margins (:data:`ude_design.design.stability.UNSTABLE_MARGINS`):
+when the figure's loop is closed-loop unstable (its margins entry, or Nyquist's
+count), or the design's sampled loop is, the figure draws the curves and
+Nyquist's count only -- no margin bars, crossover points or peak -- and its text
+says ``unstable: margins are not defined``.
 
 A discrete-native structure (``iol_tdc``) has no continuous-time loop: its
 figure is that of the sampled loop ``L_j(z)`` on ``z = e^(j w T)``, ``0 < w <=
@@ -31,19 +41,19 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import control
 import numpy as np
 from scipy.optimize import minimize_scalar
 
-from ..design.stability import discrete_loop_at_input, loop_at_input
+from ..design.stability import UNSTABLE_MARGINS, discrete_loop_at_input, loop_at_input
 from .figures import with_unit
 from .style import figure_style, new_figure, save_figure
 
 __all__ = ["LoopMargins", "loop_margins", "loop_transfer", "draw_loop", "loop_figures",
-           "frequency_grid", "margin_lines", "NYQUIST_VIEW"]
+           "frequency_grid", "margin_lines", "loop_is_stable", "NYQUIST_VIEW"]
 
 #: Half-width of the Nyquist panel around the origin (widened to show a phase
 #: crossover with |L| up to 15, where python-control starts compressing the curve).
@@ -66,9 +76,14 @@ class LoopMargins:
     delay_margin : float or None
         Seconds; None without a gain crossover.
     peak_sensitivity : (float, float)
-        ``(max |S|, frequency in rad/s)``.
+        ``(max |S|, frequency in rad/s)`` in the band.
     band : (float, float)
         The plotted frequency band, rad/s.
+    peak_inside : bool
+        The largest ``|S|`` is a peak: not at an end of a continuous loop's band.
+    defined : bool
+        False for an unstable loop: it has no margins (the numbers above are the
+        curves', not margins), and the figure marks none.
     """
 
     input: str
@@ -77,6 +92,8 @@ class LoopMargins:
     delay_margin: object
     peak_sensitivity: tuple
     band: tuple
+    peak_inside: bool = True
+    defined: bool = True
 
     def smallest_gain_margin(self):
         """The gain margin of least magnitude ``(dB, rad/s)``, or None."""
@@ -220,13 +237,27 @@ def loop_margins(L, name: str, w: np.ndarray) -> LoopMargins:
     pms = tuple((float(p), float(wc)) for p, wc in zip(np.atleast_1d(pm), np.atleast_1d(wgc))
                 if np.isfinite(p) and np.isfinite(wc) and wc > 0 and lo <= wc <= hi)
     delays = [math.radians(float(np.remainder(p, 360.0))) / wc for p, wc in pms]
+    peak = _peak_s(L, w)
+    top = peak[1] >= float(w[-1]) * (1 - 1e-9)
+    inside = not (peak[1] <= lo * (1 + 1e-9) or (top and not L.isdtime()))
     return LoopMargins(input=name, gain_margins=gms, phase_margins=pms,
                        delay_margin=min(delays) if delays else None,
-                       peak_sensitivity=_peak_s(L, w), band=(lo, hi))
+                       peak_sensitivity=peak, band=(lo, hi), peak_inside=inside)
+
+
+def _s_limit(L) -> float:
+    """``|S|`` as the frequency grows without bound: ``1/|1 + D|`` of a continuous loop."""
+    D = float(np.asarray(L.D).reshape(-1)[0])
+    return 1.0 / abs(1.0 + D)
+
+
+def _db_text(x: float) -> str:
+    db = 20 * math.log10(x)
+    return "0" if abs(db) < 1e-9 else f"{db:.3g}"
 
 
 def margin_lines(mg: LoopMargins, sample_time: float, N: int | None = None,
-                 P: int | None = None, time_unit: str = "s") -> list:
+                 P: int | None = None, time_unit: str = "s", s_limit: float | None = None) -> list:
     """The margins in words, as printed under the loop figure.
 
     Parameters
@@ -236,6 +267,9 @@ def margin_lines(mg: LoopMargins, sample_time: float, N: int | None = None,
         For the delay margin in samples.
     N, P : int, optional
         Clockwise encirclements of -1 and open-loop unstable poles (Nyquist).
+    s_limit : float, optional
+        ``|S|`` at infinite frequency (:func:`_s_limit`), for a band whose ``|S|`` is
+        largest at its high end.
 
     Returns
     -------
@@ -256,13 +290,33 @@ def margin_lines(mg: LoopMargins, sample_time: float, N: int | None = None,
     dm = ("delay margin inf" if mg.delay_margin is None else
           f"delay margin {mg.delay_margin:.3g} {time_unit} ({mg.delay_margin / sample_time:.3g} samples)")
     ms, wms = mg.peak_sensitivity
-    where = (f"at low frequency (flat below {wms:.3g} rad/{time_unit})" if wms <= mg.band[0] * (1 + 1e-9)
-             else f"at {wms:.3g} rad/{time_unit}")
-    lines = [gm, f"{pm}; {dm}", f"peak |S| {ms:.3g} ({20 * math.log10(ms):.3g} dB) {where}"]
+    if mg.peak_inside:
+        ps = f"peak |S| {ms:.3g} ({20 * math.log10(ms):.3g} dB) at {wms:.3g} rad/{time_unit}"
+    elif wms <= mg.band[0] * (1 + 1e-9):
+        ps = (f"no peak of |S| in the band: largest, {ms:.3g} ({20 * math.log10(ms):.3g} dB), "
+              f"at low frequency (flat below {wms:.3g} rad/{time_unit})")
+    else:
+        lim = ms if s_limit is None else s_limit
+        ps = (f"no peak of |S| in the band: it approaches {lim:.3g} "
+              f"({_db_text(lim)} dB) at high frequency")
+    lines = [gm, f"{pm}; {dm}", ps]
+    if not mg.defined:
+        lines = [UNSTABLE_MARGINS]
     if N is not None and P is not None:
         lines.append(f"Nyquist: {N} clockwise encirclements of -1, {P} open-loop unstable poles: "
                      f"{N + P} closed-loop unstable ({'stable' if N + P == 0 else 'UNSTABLE'})")
     return lines
+
+
+def loop_is_stable(stability, L, unstable_closed_loop: int) -> bool:
+    """The figure's loop ``L`` and the design's sampled loop are closed-loop stable: the
+    margins entries of :class:`ude_design.design.stability.Stability` (``margins``, and
+    ``margins_continuous`` for a continuous ``L``) are defined, and Nyquist counts no
+    unstable closed-loop pole (``unstable_closed_loop = N + P``)."""
+    entries = [stability.margins]
+    if not L.isdtime():
+        entries.append(stability.margins_continuous)
+    return unstable_closed_loop == 0 and all((e or {}).get("defined", True) for e in entries)
 
 
 def _critical_phase(phase_deg: float) -> float:
@@ -291,6 +345,11 @@ def draw_loop(design, stability, j: int):
     w = frequency_grid(L, T)
     mg = loop_margins(L, u, w)
     H = _resp(L, w)
+    poles = np.atleast_1d(L.poles())
+    if L.isdtime():
+        P = int(np.sum(np.abs(poles) > 1.0 + 1e-9))
+    else:
+        P = int(np.sum(poles.real > 1e-6 * max(1.0, float(np.max(np.abs(poles))))))
     with figure_style():
         fig = new_figure(7.2)
         gs = fig.add_gridspec(2, 2)
@@ -305,14 +364,18 @@ def draw_loop(design, stability, j: int):
                               legend_loc=False)
             nyq = control.nyquist_response(L)
             control.nyquist_plot(nyq, ax=ax_ny, title="", label=f"L({u})", legend_loc=False)
+        N = int(nyq.count)
+        if not loop_is_stable(stability, L, N + P):
+            mg = replace(mg, defined=False)
+        marked = mg.defined
         # Bode: crossovers and margins
         ax_mag.axhline(0.0, color="black", lw=0.7)
-        for k, (g_db, wc) in enumerate(mg.gain_margins):
+        for k, (g_db, wc) in enumerate(mg.gain_margins if marked else ()):
             ax_mag.plot([wc, wc], [-g_db, 0.0], color="C3", lw=2.0, solid_capstyle="butt",
                         label="gain margin" if k == 0 else None)
             ax_mag.plot([wc], [-g_db], "o", color="C3", ms=4)
         ph_lines = ax_ph.get_lines()
-        for k, (p, wc) in enumerate(mg.phase_margins):
+        for k, (p, wc) in enumerate(mg.phase_margins if marked else ()):
             if ph_lines:
                 phase = float(np.interp(math.log10(wc), np.log10(ph_lines[0].get_xdata()),
                                         ph_lines[0].get_ydata()))
@@ -340,22 +403,16 @@ def draw_loop(design, stability, j: int):
         ax_ny.plot(np.cos(th), np.sin(th), color="0.5", lw=0.7, ls=":", label="unit circle")
         ax_ny.plot([-1], [0.0], "+", color="red", ms=9, mew=1.5, label="-1")
         R = NYQUIST_VIEW
-        for k, (g_db, wc) in enumerate(mg.gain_margins):
+        for k, (g_db, wc) in enumerate(mg.gain_margins if marked else ()):
             z = _resp(L, [wc])[0]
             if abs(z) < 15.0:
                 R = max(R, 1.15 * abs(z))
             ax_ny.plot([z.real], [z.imag], "o", color="C3", ms=5,
                        label="phase crossover" if k == 0 else None)
-        for k, (p, wc) in enumerate(mg.phase_margins):
+        for k, (p, wc) in enumerate(mg.phase_margins if marked else ()):
             z = _resp(L, [wc])[0]
             ax_ny.plot([z.real], [z.imag], "s", color="C2", ms=5,
                        label="gain crossover" if k == 0 else None)
-        poles = np.atleast_1d(L.poles())
-        if L.isdtime():
-            P = int(np.sum(np.abs(poles) > 1.0 + 1e-9))
-        else:
-            P = int(np.sum(poles.real > 1e-6 * max(1.0, float(np.max(np.abs(poles))))))
-        N = int(nyq.count)
         ax_ny.set_xlim(-R, R)
         ax_ny.set_ylim(-R, R)
         ax_ny.set_aspect("equal", adjustable="box")
@@ -367,8 +424,8 @@ def draw_loop(design, stability, j: int):
         ax_s.semilogx(w, 20 * np.log10(np.abs(S)), color="C0", label="|S|")
         ax_s.semilogx(w, 20 * np.log10(np.abs(H * S)), color="C1", ls="--", label="|T|")
         ms, wms = mg.peak_sensitivity
-        ax_s.plot([wms], [20 * math.log10(ms)], "o", color="C3", ms=5,
-                  label="peak |S|")
+        if marked and mg.peak_inside:
+            ax_s.plot([wms], [20 * math.log10(ms)], "o", color="C3", ms=5, label="peak |S|")
         ax_s.axhline(0.0, color="black", lw=0.7)
         ax_s.set_xlabel("frequency (rad/s)")
         ax_s.set_ylabel("|S|, |T| (dB)")
@@ -382,7 +439,8 @@ def draw_loop(design, stability, j: int):
         fig.suptitle(f"{design.name} ({design.structure}): "
                      + ("sampled loop" if L.isdtime() else "loop")
                      + f" broken at input {with_unit(u, plant.unit(u))}")
-        lines = margin_lines(mg, T, N, P, time_unit=design.plant.time_unit)
+        lines = margin_lines(mg, T, N, P, time_unit=design.plant.time_unit,
+                             s_limit=None if L.isdtime() else _s_limit(L))
         fig.text(0.02, 0.01, "\n".join(lines), ha="left", va="bottom", fontsize=8)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)

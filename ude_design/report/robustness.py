@@ -24,7 +24,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .figures import PANELS  # noqa: E402
+from .figures import panel_titles  # noqa: E402
 from .style import WIDTH_IN, figure_style, save_figure  # noqa: E402
 from ..design import structures  # noqa: E402
 
@@ -272,6 +272,9 @@ def worst_figure(result):
     k = max(1, len(t) // 2500)
     fig, axes = plt.subplots(2, 2, figsize=(WIDTH_IN, 4.8), sharex=True)
     (a, b), (c, d) = axes
+    info = structures.get(w["structure"])
+    kind = "estimated" if info.observer else "measured"
+    shown = [False]
     for i, name in enumerate(plant.output_names):
         unit = plant.unit(name)
         a.plot(t[::k], w["y"][::k, i], label=name)
@@ -280,10 +283,11 @@ def worst_figure(result):
         if w["rates"][i] is not None:
             b.plot(t[::k], w["rates"][i][::k], label=f"{name}' actual")
             if w["rate_estimates"][i] is not None:
-                b.plot(t[::k], w["rate_estimates"][i][::k], "--", label=f"{name}' estimated")
+                b.plot(t[::k], w["rate_estimates"][i][::k], "--", label=f"{name}' {kind}")
+                shown[0] = True
         b.set_ylabel(f"{name}' ({unit}/s)" if unit else f"{name}'")
         d.plot(t[::k], w["d"][::k, i], label="d actual")
-        if structures.get(w["structure"]).estimates_d:
+        if info.estimates_d:
             d.plot(t[::k], w["d_hat"][::k, i], "--", label="d estimated")
         lam = result.prepared.base.design.analysis.relative_degree[i]
         d.set_ylabel(f"d ({unit}/s^{lam})" if unit else "d")
@@ -291,7 +295,7 @@ def worst_figure(result):
         unit = plant.unit(str(u))
         c.plot(t[::k], w["u"][::k, j], label=str(u))
         c.set_ylabel(f"{u} ({unit})" if unit else str(u))
-    for ax, label in zip((a, b, c, d), PANELS):
+    for ax, label in zip((a, b, c, d), panel_titles(kind if shown[0] else None, info.estimates_d)):
         ax.set_title(label)
         ax.grid(True, alpha=0.3)
         _legend(ax, loc="best")

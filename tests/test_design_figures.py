@@ -539,15 +539,19 @@ def _labels(fig):
     return {ln.get_label() for ax in fig.axes for ln in ax.get_lines()}
 
 
-def test_unstable_loop_figure_draws_no_margins(tmp_path):
+@pytest.mark.parametrize("discretization", ["euler", "exact"])
+def test_unstable_loop_figure_draws_no_margins(tmp_path, discretization):
     """The observer at -20 is too slow for this beam: as for Fig. 5 of the paper the
     estimator's loop is s^3 + 40 s^2 + 400 s + b2/tau with b1 = 40 + 0 (no y' term),
     b2 = 400 + a = 800, and 40 * 400 < 800 / 0.01 fails Routh-Hurwitz. The figure draws
-    the curves and Nyquist's count, no margin, crossover or peak, and says why."""
+    the curves and Nyquist's count, no margin, crossover or peak, and says why: the
+    continuous loop's figure (euler) and the sampled loop's (an exact discrete design)."""
     b2_over_tau = (400 + 400.0) / 0.01
     assert 40 * 400 < b2_over_tau
     assert max(r.real for r in np.roots([1, 40, 400, b2_over_tau])) > 0
-    d, st = plant_design(tmp_path, BEAM, "beam")
+    d, st = plant_design(tmp_path, BEAM.replace('"euler"', f'"{discretization}"'), "beam")
+    L = frequency.loop_transfer(st, 0)
+    assert L.isdtime() == (discretization == "exact")
     fig, mg = frequency.draw_loop(d, st, 0)
     assert mg.defined is False
     assert not MARK_LABELS & _labels(fig)

@@ -267,7 +267,8 @@ def test_z_plane_shows_the_sampled_loop_and_the_first_pole_to_leave(wr):
 # ---------------------------------------------------------------------- loop figures
 @pytest.mark.slow
 def test_loop_of_a_double_integrator_by_hand(tmp_path):
-    d, st = plant_design(tmp_path, DOUBLE_INTEGRATOR, "dint")
+    # Euler: the figure is the continuous loop's (an exact discrete design's is L(z))
+    d, st = plant_design(tmp_path, DOUBLE_INTEGRATOR + 'discretization = "euler"\n', "dint")
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         fig, mg = frequency.draw_loop(d, st, 0)
@@ -292,12 +293,15 @@ def test_loop_of_a_double_integrator_by_hand(tmp_path):
     y = np.asarray(bar.get_ydata())
     assert bar.get_xdata()[0] == pytest.approx(wc, rel=1e-6)
     assert y[1] - y[0] == pytest.approx(pm, rel=1e-6) and y[0] % 360 == pytest.approx(180)
-    # the peak of |S| sits on its curve, in dB
-    [peak] = [ln for ln in ax_s.get_lines() if ln.get_label() == "peak |S|"]
-    assert peak.get_ydata()[0] == pytest.approx(20 * math.log10(S.max()), rel=1e-6)
+    # |S|^2 = w^4 / (w^4 + 14 w^2 + 625) < 1 rises towards 1: it has no peak, the
+    # largest value of the band is at its top end, and nothing is marked there
+    assert np.all(np.diff(S) > 0) and S.max() < 1
+    assert mg.peak_inside is False
+    assert not [ln for ln in ax_s.get_lines() if ln.get_label() == "peak |S|"]
     text = "\n".join(t.get_text() for t in fig.texts)
     assert "gain margin inf" in text and f"phase margin {pm:.3g} deg at {wc:.3g} rad/s" in text
     assert f"delay margin {math.radians(pm) / wc:.3g} s" in text
+    assert "no peak of |S| in the band: it approaches 1 (0 dB) at high frequency" in text
     assert "0 closed-loop unstable (stable)" in text
     assert "F (N)" in fig._suptitle.get_text()
 
@@ -339,7 +343,7 @@ def test_loop_of_the_paper_design_marks_its_margins(wr):
 
 @pytest.mark.slow
 def test_one_loop_figure_per_input_of_a_mimo_plant(tmp_path):
-    d, st = plant_design(tmp_path, TWIN, "twin")
+    d, st = plant_design(tmp_path, TWIN + 'discretization = "euler"\n', "twin")   # continuous L(s)
     paths = design_figures(d, st, tmp_path / "figs")
     names = [p.name for p in paths]
     assert names == ["twin_poles.png", "twin_zplane.png", "twin_loop_F.png", "twin_loop_tq.png"]

@@ -185,8 +185,10 @@ def test_the_default_is_exact(wr_an):
     """No ``discretization`` stated: ``exact`` with the current observer form; the sampled
     loop (nominal chain, d exogenous) then has its characteristic polynomial
     ``prod (z - exp(p T))`` over the outer poles (-4 +- 3j, the outer default) and the
-    implemented estimator (-w_o x 3), compared by coefficients. ``iol_tdc`` keeps
-    ``euler``; a stated method is kept."""
+    implemented estimator (-w_o x 3, w_o = 5 x 15 = 75: the true plant's fastest time
+    variation, c1 = 5 sin(15 t), is above the plant mode sqrt(26.7) and the outer
+    bandwidth 5), compared by coefficients. ``iol_tdc`` keeps ``euler``; a stated method
+    is kept."""
     from ude_design.design.stability import analyze_stability
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UdeDesignWarning)
@@ -194,7 +196,7 @@ def test_the_default_is_exact(wr_an):
         st = analyze_stability(d)
     assert d.discretization == "exact" and d.observer_form == "current" and d.default_discretization
     T = d.sample_time
-    w = 5 * math.sqrt(26.7)
+    w = 5 * 15.0
     poles = [-4 + 3j, -4 - 3j] + [-w] * 3
     want = np.real(np.poly(np.exp(np.array(poles) * T)))
     got = np.real(np.poly(np.array(st.discrete)))

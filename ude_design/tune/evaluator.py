@@ -170,7 +170,7 @@ class Evaluator:
         self.simulations = 0
         self.true_frozen = False
         #: with --budget-cpu: ``(limit percent, design -> CPU load percent)``
-        self.cpu = None
+        self.cpu: tuple | None = None
         self.rob = None
         if robustness and pf.robustness:
             from ..sim.robustness.campaign import _scenario_of

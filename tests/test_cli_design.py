@@ -226,10 +226,12 @@ def test_unknown_design_key_in_plant_file(tmp_path, capsys):
 
 def test_plant_file_design_table(tmp_path, capsys):
     # x2' = -x1 + 2 u: a_bar = (-1, 0), b0 = 2; outer (s + 4)^2 -> m = (16, 8);
-    # observer (s + 40)^2 -> L = (80, 1600 - 1)
+    # observer (s + 40)^2 -> L = (80, 1600 - 1): the continuous design's gains, so the
+    # emulated design (euler) is stated (the default, exact, places them at exp(p T))
     path = tmp_path / "dbl.toml"
     path.write_text(DBL + textwrap.dedent("""
         [design]
+        discretization = "euler"
         outer = { poles = [-4.0, -4.0] }
         observer = { poles = [-40.0, -40.0] }
         ude = { tau = 0.025 }
@@ -266,7 +268,8 @@ MIXED = textwrap.dedent("""
 def test_per_output_pole_lists_for_mixed_relative_degrees(tmp_path, capsys):
     path = tmp_path / "mixed.toml"
     path.write_text(MIXED)
-    out = run_json(capsys, str(path), "--outer-poles=-1,-2;-5",
+    # the continuous design's gains by hand: the emulated design (euler) is asked for
+    out = run_json(capsys, str(path), "--discretization", "euler", "--outer-poles=-1,-2;-5",
                    "--implemented-poles=-40,-40,-40;-60,-60")
     # (s + 1)(s + 2) = s^2 + 3 s + 2 and s + 5: m = (m_1, m_2) per output
     assert out["gains"]["m"] == [[2.0, 3.0], [5.0]]

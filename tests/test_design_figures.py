@@ -444,7 +444,10 @@ def test_sample_time_paths_keep_eigenvalues_that_turn_complex(tmp_path):
     path = tmp_path / "first.toml"
     path.write_text('name = "first"\n[plant]\nstates = ["x"]\ninputs = ["u"]\noutputs = ["x"]\n'
                     'operating_point = { x = 0.0 }\n[plant.dynamics]\nx = "cos(x)*u"\n'
-                    '[design]\nouter = { poles = [-5.0] }\nsample_time = 0.001\n')
+                    '[design]\nouter = { poles = [-5.0] }\nsample_time = 0.001\n'
+                    # the emulated loop at each T with the same gains (an exact design is
+                    # designed again at each T, so its path is not this one loop's)
+                    'discretization = "euler"\n')
     _, d, st = load_design(str(path))
     T, Z = sample_time_paths(st, d.discretization, 1e-4, st.max_stable_sample_time[d.discretization],
                              steps=40, design=d)

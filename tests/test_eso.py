@@ -57,8 +57,9 @@ def test_gains_by_hand_with_a_bar(wing_rock):
     a0, a1 = (sp.Rational(repr(v)) for v in paper.analysis.ude_form.a_bar[0])
     d = _quiet(design, paper.analysis, DesignSpec(structure="observer_iol_eso",
                                                   outer={"settling_time": 2.0, "damping": 0.8},
-                                                  observer={"bandwidth": 100.0}))
-    t2, t1, t0 = 300, 30000, 10 ** 6                     # (s + 100)^3
+                                                  observer={"bandwidth": 100.0},
+                                                  discretization="euler"))
+    t2, t1, t0 = 300, 30000, 10 ** 6                     # (s + 100)^3 (continuous gains)
     l1 = t2 + a1
     l2 = t1 + a0 + a1 * l1
     assert tuple(d.L[0]) == (l1, l2, sp.Integer(t0))

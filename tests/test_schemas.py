@@ -37,7 +37,8 @@ def test_every_output_names_its_schema_and_validates(outputs):
         assert not problems, f"{where}: {problems[:5]}"
         seen.add(name)
     # every kind of document was met, but those of the board, the cache and benchmarks
-    assert seen == set(SCHEMAS) - {"target", "cache-record", "benchmark"}, seen
+    # target needs the cross toolchain, tune a search (tests/test_tune.py validates its JSON)
+    assert seen == set(SCHEMAS) - {"target", "cache-record", "benchmark", "tune"}, seen
 
 
 def test_complex_numbers_are_pairs_in_every_output(outputs):

@@ -8,6 +8,7 @@ stiffness, an ESO, a short run), so that the search takes seconds.
 from __future__ import annotations
 
 import json
+from pathlib import Path
 import math
 import tomllib
 import warnings
@@ -143,6 +144,12 @@ def test_result_is_no_worse_than_the_start_and_numbers_agree(spring):
         assert key in d
     json.dumps(d, allow_nan=False)
     assert all({"tracking", "noise_gain"} <= set(f) for f in d["front"])
+    # and it validates against its schema (docs/schemas/tune.schema.json)
+    from schema_check import errors
+    from ude_design.jsonout import document
+    schema = json.loads((Path(__file__).resolve().parents[1] / "docs" / "schemas"
+                         / "tune.schema.json").read_text())
+    assert not errors(document("tune", d), schema)
 
 
 def test_front_is_a_front(spring):

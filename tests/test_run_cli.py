@@ -205,7 +205,12 @@ def test_report_metrics_entries(report_out):
 @pytest.mark.slow
 def test_report_figures_exist(report_out):
     proc, out = report_out
-    assert proc.stderr == ""
+    # one stderr line (docs/errors.md, exit codes): the paper's own unstable designs,
+    # Fig. 5's observer at -50 and plain IOL under eq. 55, are FAIL by the paper
+    assert proc.returncode == 0
+    assert proc.stderr.splitlines() == [
+        "warning: the report holds a design whose verdict is FAIL (wing_rock/fig5_observer_50, "
+        "wing_rock/iol_uncertain); written as asked"]
     md = (out / "report.md").read_text()
     images = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
     metrics = json.loads((out / "metrics.json").read_text())["cases"]

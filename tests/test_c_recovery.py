@@ -106,7 +106,10 @@ def test_restart_waits_for_a_finite_measurement(wing_rock):
 
 
 def fuzz_pend(structure, order=1, realisation="applied_input"):
-    pf = parse_plant_file(tomllib.loads(FUZZ_PLANTS["fz_pend"]), "fz_pend")
+    # the reproducers below (init finite for any finite meas, d_hat = q1 + q2 read off
+    # the state) are of the emulated design: pinned to Euler
+    text = FUZZ_PLANTS["fz_pend"].replace("[design]\n", '[design]\ndiscretization = "euler"\n')
+    pf = parse_plant_file(tomllib.loads(text), "fz_pend")
     table = dict(thaw(pf.design), structure=structure)
     table["ude"] = dict(table["ude"], order=order, realisation=realisation)
     if structure != "observer_iol_udem":

@@ -209,7 +209,9 @@ def test_order_two_filter_states_by_hand(tmp_path):
     """iol_udem with a second-order filter (eq. 38): xi = y^(lam-1) (z_1 = 0), z_2 =
     tau^2 d_hat, and d_hat = v - a_bar ybar - b0 u_applied with v = -m_2 x' (r' = 0)."""
     tau = 0.02
-    d = _design(spring(), "iol_udem", **SPRING, ude={"tau": tau, "order": 2})
+    # the states by hand (xi, z_2) are those of the emulated filter: pinned to Euler
+    d = _design(spring(), "iol_udem", discretization="euler", **SPRING,
+                ude={"tau": tau, "order": 2})
     ctl = _lib(d, tmp_path)
     x, v, ua = 0.1, 0.3, 6.0
     assert ctl.init_bumpless([x, v], [ua]) == 0

@@ -111,7 +111,11 @@ k = 1e21
 outer = { poles = [-2.0, -3.0] }
 observer = { poles = [-1e5, -1e5] }
 ude = { tau = 0.05 }
+discretization = "euler"
 """
+# the float range is the test's point, on the emulated design (Euler): the exact
+# design of observer poles at -1e5 (sT = -100 at the default T) is refused by the
+# design stage as beyond what double holds.
 # observer poles at -1e5: beta2 = 1e10 - k is held in double with the 1e10 resolved
 # (poles at -20 would need beta2 = 400 - 1e21, whose 400 double rounds away; the
 # design stage refuses that as beyond what double precision holds)

@@ -70,9 +70,10 @@ def test_double_and_trailing_underscore_refused(name):
 
 
 def test_name_length_limit():
-    make_plant("a" * 18, **DBL)
-    with pytest.raises(PlantError, match="19 characters long; at most 18.*31"):
-        make_plant("a" * 19, **DBL)
+    make_plant("a" * 17, **DBL)
+    # 18 + len("_init_bumpless") = 32, one beyond C99's 31 for external identifiers
+    with pytest.raises(PlantError, match="18 characters long; at most 17.*31"):
+        make_plant("a" * 18, **DBL)
     with pytest.raises(PlantFileError, match="300 characters long"):
         parse_plant_file(doc("a" * 300))
 
@@ -132,7 +133,9 @@ def test_inertia_I_and_modulus_E_analysis_and_design():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         an = analyze(beam())
-        d = design(an, DesignSpec(observer={"poles": [-40, -40]}, ude={"tau": 0.025}))
+        # the gains by hand are the continuous observer's (eq. 27): the emulated design
+        d = design(an, DesignSpec(observer={"poles": [-40, -40]}, ude={"tau": 0.025},
+                                  discretization="euler"))
     # by hand: y'' = -(E k / (l I)) th - (c / I) w + u / I = -8 th - 0.8 w + 2 u
     assert an.relative_degree == (2,)
     assert an.ude_form.a_bar[0] == pytest.approx((-8.0, -0.8))
@@ -183,7 +186,7 @@ def test_parameter_named_e_with_exp1_simulates_correctly():
 def test_longest_names_keep_c_identifiers_within_c99(tmp_path):
     from ude_design.codegen.clib import load_controller
     from ude_design.codegen.export import generate_library, write_library
-    name = "abcdefghij_klmnop"[:18].ljust(18, "q")           # 18 characters
+    name = "abcdefghij_klmnop"[:17].ljust(17, "q")           # 17 characters, the limit
     out_name = "y" * 32
     plant = make_plant(name, states=["x1", "x2"], inputs=["u"], outputs=["x1"],
                        output_names=[out_name], dynamics={"x1": "x2", "x2": "-x1 + u"})

@@ -49,16 +49,15 @@ _SYMBOL_PATTERN = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
 #: Longest plant name. C99 (5.2.4.1) guarantees 31 significant initial characters in
 #: an external identifier and 63 in a macro name or an internal identifier. The
 #: library's external identifiers are its functions ``<name>_init``, ``_output``,
-#: ``_update``, ``_step`` and the reference generator's ``<name>_ref_init``,
-#: ``_ref_step``: at most the name and 9 characters, 27 with 18, which leaves room for
-#: suffixes of up to 13 characters (``_ref_output``; even ``_ERR_SINGULAR`` would fit
-#: as an external). Its longest macro with a fixed suffix, ``<NAME>_REFGEN_NSETPOINT``,
-#: is the name and 17 characters (35), and ``<NAME>_REF_<OUTPUT>`` at most 18 + 5 + 32 =
-#: 55: both within the 63 of macro names.
-NAME_MAX_LENGTH = 18
+#: ``_update``, ``_step``, ``<name>_init_bumpless`` and the reference generator's
+#: ``<name>_ref_init``, ``_ref_step``: the longest, ``_init_bumpless``, is the name and
+#: 14 characters, 31 with 17. Its longest macro with a fixed suffix,
+#: ``<NAME>_REFGEN_NSETPOINT``, is the name and 17 characters (34), and
+#: ``<NAME>_REF_<OUTPUT>`` at most 17 + 5 + 32 = 54: both within the 63 of macro names.
+NAME_MAX_LENGTH = 17
 
 #: Longest state, input, parameter or output name. Output names become macros
-#: ``<NAME>_REF_<OUTPUT>``: 18 + 5 + 32 = 55 characters, within C99's 63 for macro names.
+#: ``<NAME>_REF_<OUTPUT>``: 17 + 5 + 32 = 54 characters, within C99's 63 for macro names.
 SYMBOL_MAX_LENGTH = 32
 
 #: Names a plant symbol may not take: the time, the constant ``pi``, SymPy's special
@@ -128,8 +127,8 @@ def check_plant_name(name) -> str:
         shown = repr(name) if len(name) <= 24 else repr(name[:24]) + "..."
         raise PlantError(
             f"plant name {shown} is {len(name)} characters long; at most {NAME_MAX_LENGTH}, so "
-            "that the library's C functions (<name>_ref_init, ...) keep within the 31 significant "
-            "characters C99 guarantees for external identifiers, with room to spare")
+            "that the library's C functions (<name>_init_bumpless, ...) keep within the 31 significant "
+            "characters C99 guarantees for external identifiers")
     if "__" in name or name.endswith("_"):
         raise PlantError(f"plant name {name!r} is not valid: no '__' and no trailing '_' "
                          "(the C prefix gets '_' appended)")

@@ -96,8 +96,16 @@ def test_a_registered_structure_runs_the_whole_pipeline(renamed, tmp_path):
         d_new = design(an, DesignSpec(structure="iol_udem_copy", **spec))
         d_old = design(an, DesignSpec(structure="iol_udem", **spec))
         st_new, st_old = analyze_stability(d_new), analyze_stability(d_old)
-    for key in ("implemented", "implemented_nominal_plant", "discrete_true_plant"):
-        assert np.allclose(getattr(st_new, key), getattr(st_old, key), rtol=1e-12, atol=1e-12)
+    # the default (exact) design is discrete-native: its continuous sets are None on
+    # both sides, the sampled ones are compared
+    # 2 plant states and the order-1 filter state
+    assert len(st_old.discrete) == 2 + 1 and len(st_old.discrete_true_plant) > 0
+    for key in ("implemented", "implemented_nominal_plant", "discrete", "discrete_nominal_plant",
+                "discrete_true_plant"):
+        new, old = getattr(st_new, key), getattr(st_old, key)
+        assert (new is None) == (old is None), key
+        if old is not None:
+            assert np.allclose(new, old, rtol=1e-12, atol=1e-12), key
     assert st_new.margins == st_old.margins
     lib_new, lib_old = generate_library(d_new, "double"), generate_library(d_old, "double")
     # the same C but for the structure's name in the comments and manifest

@@ -70,7 +70,7 @@ def all_boards(plant):
 @pytest.mark.parametrize("plant", ["wing-rock", "srv02"])
 def test_pil_passes_on_every_board(plant):
     res = all_boards(plant)
-    assert set(res) == {"boards"}
+    assert set(res) == {"schema", "boards"} and res["schema"].startswith("ude-design/target/")
     rows = {r["board"]: r for r in res["boards"]}
     assert list(rows) == BOARDS
     for board, r in rows.items():

@@ -27,9 +27,9 @@ pytestmark = [pytest.mark.skipif(shutil.which("gcc") is None, reason="host gcc m
 
 CONFIGS = [(key, prec) for key in fuzz_keys() for prec in ("double", "float")]
 # The bound on numeric runs below rests on init(meas) being finite for every finite
-# meas, true of the emulated design (UDE state 0 at start); the exact design's current
-# observer form starts its state at -K y, which overflows for |y| > DBL_MAX/K. Pinned
-# to Euler.
+# meas, true of the emulated design; the exact design of iol_ude and iol_udem starts its
+# filter state at a gain K times the measured derivative, which overflows for a
+# measurement beyond DBL_MAX/K (docs/c-api.md, "Recovery"). Pinned to Euler.
 PLANTS = {name: text.replace("[design]\n", '[design]\ndiscretization = "euler"\n')
           for name, text in FUZZ_PLANTS.items()}
 

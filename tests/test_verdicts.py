@@ -195,16 +195,19 @@ def _closed_loop_fd(d, which="nominal"):
     return J
 
 
+# The check is of the continuous loop (plant + the controller's s' = f(s, y, r, u)), so every
+# case runs on Euler: an exact design has no continuous closed-loop matrix to compare with.
+_E = {"discretization": "euler"}
 FD_CASES = [
     ("maglev.toml", {}),                                   # b(x) depends on the state, u0 != 0
     ("maglev.toml", {"implemented_poles": [[-300.0, 0.0]] * 4}),
     ("dc_motor.toml", {}),
-    ("arm_friction.toml", {}),
-    ("two_tanks.toml", {}),                                # MIMO
-    ("two_link_arm.toml", {}),                             # MIMO, B(x) = M(q)^-1, u0 = G(q0)
+    ("arm_friction.toml", _E),
+    ("two_tanks.toml", _E),                                # MIMO
+    ("two_link_arm.toml", _E),                             # MIMO, B(x) = M(q)^-1, u0 = G(q0)
     ("wing_rock.toml", {}),
     ("srv02.toml", {"structure": "iol_udem"}),
-    ("nonminimum_phase.toml", {}),                         # zero dynamics
+    ("nonminimum_phase.toml", _E),                         # zero dynamics
 ]
 
 

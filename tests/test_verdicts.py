@@ -504,6 +504,9 @@ b = 0.2
 [design]
 outer = { settling_time = 0.5, damping = 0.9 }
 sample_time = 0.001
+# Euler: the check is of the reach verdict; the exact design at this sample time needs a
+# double build (its float d_hat drifts past the tolerance), which is another verdict.
+discretization = "euler"
 saturation = { min = -3.0, max = 3.0 }
 [simulation]
 duration = 4.0
@@ -697,7 +700,11 @@ def test_a_reference_beyond_a_zero_of_b_warns(amplitude, tmp_path):
 
 
 @pytest.mark.slow
-def test_a_frozen_unstable_true_plant_is_not_called_stable(tmp_path, capsys):
+@pytest.mark.parametrize("discretization, sets", [
+    ("euler", "implemented, true plant and sampled, true plant"),
+    ("exact", "sampled, true plant"),          # an exact design has no continuous loop
+])
+def test_a_frozen_unstable_true_plant_is_not_called_stable(discretization, sets, tmp_path, capsys):
     # x' = b u with the true b = -(1 + 0.1 sin t): the wrong sign, so the loop with the
     # true plant is unstable (by hand), frozen at t = 0 or not. The verdict rests on the
     # nominal sets, which are stable; the reason must not say "the linear sets say stable"
@@ -706,10 +713,12 @@ def test_a_frozen_unstable_true_plant_is_not_called_stable(tmp_path, capsys):
     path = tmp_path / "tv.toml"
     path.write_text('name = "tv"\n[plant]\nstates = ["x"]\ninputs = ["u"]\noutputs = ["x"]\n'
                     '[plant.dynamics]\nx = "b*u"\n[plant.nominal]\nb = 1.0\n[plant.true]\n'
-                    'b = "-(1 + 0.1*sin(t))"\n[simulation]\nplant = "true"\n')
+                    'b = "-(1 + 0.1*sin(t))"\n'
+                    f'[design]\ndiscretization = "{discretization}"\n'
+                    '[simulation]\nplant = "true"\n')
     assert main(["run", str(path), "--no-target", "--precision", "double", "-o", str(tmp_path / "o")]) == 1
     out = capsys.readouterr().out
     line = next(ln for ln in out.splitlines() if "case main: the simulation is unstable" in ln)
     assert "the linear sets say stable" not in line
-    assert ("the sets the linear verdict rests on say stable (implemented, true plant and sampled, "
-            "true plant: unstable, but frozen at t = 0, so not part of it)") in line
+    assert (f"the sets the linear verdict rests on say stable ({sets}: "
+            "unstable, but frozen at t = 0, so not part of it)") in line

@@ -42,7 +42,10 @@ def _check(prep, values: dict, true_values: dict, input_scale: float, scenario):
         assert out["max_err"][0] == pytest.approx(m["max_abs_error_after_transient"], rel=1e-9)
     pvals = {k: v for k, v in values.items() if k != "b_ratio"}
     lv = loop_verdict(ctx.design, values=pvals, input_scale=input_scale)
-    assert bool(lin["continuous"][0]) == lv.continuous
+    if lv.continuous is None:                      # an exact (discrete-time) design
+        assert not np.any(lin["continuous_defined"])
+    else:
+        assert np.all(lin["continuous_defined"]) and bool(lin["continuous"][0]) == lv.continuous
     assert bool(lin["sampled"][0]) == lv.discrete
 
 

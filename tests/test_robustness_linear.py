@@ -149,8 +149,11 @@ def _independent_max_real(d, which_values):
 def test_own_equilibrium_against_fsolve_and_finite_differences(tmp_path, c_true):
     warnings.simplefilter("ignore")
     p = tmp_path / "z.toml"
-    p.write_text(rp.ZERO_DYNAMICS)
+    # Euler: the reference is the continuous loop's Jacobian (max real part), which an exact
+    # design does not have (its verdict is the sampled one).
+    p.write_text(rp.ZERO_DYNAMICS.replace("[design]\n", '[design]\ndiscretization = "euler"\n'))
     d = design_of(load_plant_file(str(p)))
+    assert d.discretization == "euler"
     lb = LinearBatch(d, sample_plant(d, "true", ["c"]))
     P = np.array([[c_true, 1.0]])
     Z, _, found = lb.equilibria(P)

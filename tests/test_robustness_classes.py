@@ -49,7 +49,12 @@ def _campaign(tmp_path, text, table):
 
 @pytest.mark.slow
 def test_a_setpoint_out_of_reach_is_infeasible_with_the_input_it_needs(tmp_path):
-    res = _campaign(tmp_path, FIRST_ORDER.replace("REFERENCE", "2"),
+    # Euler: the answers checked below include the continuous loop's b_ratio interval,
+    # which an exact design does not have.
+    text = FIRST_ORDER.replace("REFERENCE", "2").replace(
+        "sample_time = 0.001\n", 'sample_time = 0.001\ndiscretization = "euler"\n')
+    assert 'discretization = "euler"' in text
+    res = _campaign(tmp_path, text,
                     "[robustness.grid]\nb_ratio = { min = 0.4, max = 1.6, points = 7 }\n")
     for rec in res.samples:
         br = rec["parameters"]["b_ratio"]

@@ -164,16 +164,26 @@ OFFSET = LOAD.replace('structure = "iol_ude"', 'structure = "iol"').replace(
 
 
 @pytest.mark.slow
-def test_a_steady_offset_outside_the_settling_band_warns(tmp_path):
-    summary, on_disk = _run(OFFSET.replace("LOAD", "0.35"), tmp_path)
+@pytest.mark.parametrize("discretization", ["euler", "exact"])
+def test_a_steady_offset_outside_the_settling_band_warns(discretization, tmp_path):
+    # Euler keeps the gain k = 5 (the closed form above). An exact design places the
+    # sampled loop's pole at exp(-5 Ts): with the ZOH on x' = u - L that is
+    # e[n+1] = (1 - k Ts) e[n] + Ts L with 1 - k Ts = exp(-5 Ts), so k = (1 - exp(-5 Ts))/Ts
+    # and e(t_n) = L/k + (1 - L/k) exp(-5 t_n): 0.070602 at t = 1.5 s.
+    Ts, L = 0.0005, 0.35
+    k = 5.0 if discretization == "euler" else (1 - math.exp(-5 * Ts)) / Ts
+    text = OFFSET.replace("LOAD", "0.35").replace(
+        "sample_time = 0.0005\n", f'sample_time = 0.0005\ndiscretization = "{discretization}"\n')
+    assert f'discretization = "{discretization}"' in text
+    summary, on_disk = _run(text, tmp_path)
     c = _check(on_disk, "settling")
-    e15 = 0.07 + 0.93 * math.exp(-5 * 1.5)
+    e15 = L / k + (1 - L / k) * math.exp(-5 * 1.5)
     assert c["amount"] == pytest.approx(e15, rel=0.005)
     assert c["value"] == pytest.approx(100 * e15, rel=0.005) and c["threshold"] == 5
     assert not c["passed"]
     assert summary["verdict"] == "WARN"
     (reason,) = [r for r in summary["reasons"] if "does not follow the reference" in r]
-    assert "max |e| = 0.0705 after t >= 1.5 s" in reason and "settling_percent = 5" in reason
+    assert f"max |e| = {e15:.3g} after t >= 1.5 s" in reason and "settling_percent = 5" in reason
     assert summary["metrics"]["verdict"] == "bounded"
     # the band is a key: at 10 % the same run passes
     text = OFFSET.replace("LOAD", "0.35").replace("[simulation]", "[simulation.checks]\n"

@@ -387,21 +387,27 @@ def test_a_full_disk_at_the_end_of_a_campaign_is_one_line(mc_file, tmp_path, cap
                                                           match):
     out = tmp_path / "o"
     if match.endswith(".png"):
-        import matplotlib.figure
-        real = matplotlib.figure.Figure.savefig
+        # the figure is drawn into memory and its palette PNG written by PIL: the file
+        # write is PIL's save (a truncated file, then a full disk)
+        import PIL.Image
+        real = PIL.Image.Image.save
+        hit = []
 
-        def savefig(self, fname, *a, **k):
-            if match in str(fname):
-                Path(fname).write_bytes(b"\x89PNG")
-                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(fname))
-            return real(self, fname, *a, **k)
-        monkeypatch.setattr(matplotlib.figure.Figure, "savefig", savefig)
+        def save(self, fp, *a, **k):
+            if match in str(fp):
+                hit.append(str(fp))
+                Path(fp).write_bytes(b"\x89PNG")
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(fp))
+            return real(self, fp, *a, **k)
+        monkeypatch.setattr(PIL.Image.Image, "save", save)
     else:
         _failing_write(monkeypatch, match)
     assert main(["robustness", str(mc_file), "-o", str(out), "--workers", "1"]) == 2
     line = _one_error_line(capsys)
     assert "No space left on device" in line
     assert _temporaries(out) == []
+    if match.endswith(".png"):
+        assert hit                               # the fault was the figure's own write
 
 
 def test_a_full_disk_in_generate_is_one_line(tmp_path, capsys, monkeypatch):

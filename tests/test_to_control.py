@@ -37,6 +37,9 @@ structure = "observer_iol_udem"
 outer = { poles = [-4.0, -5.0] }
 observer = { poles = [-40.0, -40.0] }
 sample_time = 0.01
+# Euler: most checks here are of the continuous models, which an exact design does not
+# have (its sampled-only models are checked in test_a_discrete_time_structure_...)
+discretization = "euler"
 """
 A_, B_, T_ = 9.0, 2.0, 0.01
 _MODELS: dict = {}
@@ -128,8 +131,17 @@ def test_the_closed_loop_poles_are_the_stability_sets(pendulum):
     assert abs(control.dcgain(cl)[0, 0] - 1.0) < 1e-9
 
 
-def test_a_discrete_time_structure_has_only_sampled_models(builtin_design):
-    _, d, st = builtin_design("wing-rock", structure="iol_tdc")
+@pytest.mark.parametrize("case", ["iol_tdc", "exact"])
+def test_a_discrete_time_structure_has_only_sampled_models(builtin_design, tmp_path, case):
+    if case == "iol_tdc":
+        _, d, st = builtin_design("wing-rock", structure="iol_tdc")
+    else:                                       # an exact observer_iol_udem design
+        path = tmp_path / "pendulum.toml"
+        path.write_text(PENDULUM.replace('discretization = "euler"', 'discretization = "exact"'))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            _, d, st = load_design(str(path))
+        assert d.discretization == "exact"
     with pytest.raises(DesignError, match="sampled=True"):
         _to_control(d)
     cl = to_control(d, sampled=True)

@@ -386,3 +386,29 @@ def test_campaign_follows_the_start(tmp_path, start):
         assert out["rms"][0] <= 1e-6
     else:
         assert out["rms"][0] > 0.1
+
+
+def test_boost_cold_start_fails_the_transient_checks(tmp_path):
+    """With iL's scale 0.5 A ([plant.scales]; the setpoint is held, so no travel), the
+    cold start's swing away from the held setpoint is far beyond undershoot_percent =
+    25 % of it, while the bumpless start passes every check of [simulation.checks]."""
+    from ude_design.pipeline import load_design
+    from ude_design.sim.checks import Checks, case_checks
+    from ude_design.sim.scenario import scenario_from_table
+    from ude_design.sim.simulate import simulate
+    path = tmp_path / "boost_scaled.toml"
+    path.write_text(BOOST.replace("[plant.dynamics]",
+                                  "[plant.scales]\niL = 0.5\nvC = 5.0\n[plant.dynamics]"))
+    pf, d, _ = load_design(str(path))
+    sc = scenario_from_table(pf.simulation, pf.plant)
+    for start in ("cold", "bumpless"):
+        r = simulate(d, replace(sc, start=start))
+        res = case_checks(r, d, "main", Checks(), floors=(0.5,))
+        swing = float(np.max(np.abs(r.y[:r.completed, 0] - 2.0)))      # the swing, read off
+        under = [c for c in res if c.check == "undershoot" and c.signal == "iL"]
+        assert len(under) == 1
+        if start == "cold":
+            assert swing > 1.0 and not under[0].passed
+            assert under[0].value == pytest.approx(100 * swing / 0.5, rel=1e-6)
+        else:
+            assert swing <= 1e-6 and all(c.passed for c in res), [c.reason for c in res]

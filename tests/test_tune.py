@@ -567,3 +567,30 @@ def test_noise_limit_line_only_when_the_limit_binds():
     assert "has 819.5, 1.07x the limit 767" in line
     assert noise_alone([ev({"simulation"}, 767.0), noisy], 767.0) == ""
     assert noise_alone([margin], 767.0) == ""
+
+
+@pytest.mark.slow
+def test_discretizations_and_observer_forms_are_knobs(tmp_path):
+    """[tune] lists discretisations and observer forms: both are knobs of the search, the
+    result states one of each, and that design, designed again from its table, is judged
+    by the stability stage (not the search's model): sampled loop stable, every check met."""
+    from ude_design.design.stability import analyze_stability
+    path = tmp_path / "spring.toml"
+    path.write_text(PLANT + '\n[tune]\ndiscretizations = ["euler", "exact"]\n'
+                    'observer_forms = ["current", "predictive"]\n')
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = tune(path)
+    names = " ".join(str(k) for k in res.knobs)
+    assert "discretization" in names and "observer_form" in names, res.knobs
+    assert res.feasible
+    assert res.design["discretization"] in ("euler", "exact")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        d = _design_of(path, res.design)
+        st = analyze_stability(d)
+    assert d.discretization == res.design["discretization"]
+    # a form equal to the start's is left unstated (the table keeps what the file said)
+    assert res.design.get("observer_form", d.observer_form) == d.observer_form
+    assert d.observer_form in ("current", "predictive")
+    assert st.stable["discrete_nominal_plant"] and all(c["passed"] for c in st.checks), st.checks

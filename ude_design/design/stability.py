@@ -28,7 +28,7 @@
    over frequency of the gain from measurement noise to ``u``. The headline ones
    (``Stability.margins``, the checks) are the sampled loop's, on ``z = e^(j w T)``
    up to the Nyquist frequency ``pi/T``; the continuous loop's are beside them
-   (``Stability.margins_continuous``). Crossings are refined by bisection; the peaks
+   (``Stability.margins_continuous``). Crossings are refined by ``scipy.optimize.brentq``; the peaks
    are certified exact by the Hamiltonian level-set test
    (:mod:`ude_design.design.hinf`).
 
@@ -700,7 +700,20 @@ def _at_dc(A, B, C, D, z0: float):
 
 
 def _bisect(f, a, b):
-    fa = f(a)
+    """The root of ``f`` between grid points ``a < b`` where it changes sign, to 1e-12
+    relative (scale-free: no absolute tolerance), by :func:`scipy.optimize.brentq`.
+    Where the ends do not bracket a sign change (a crossing the grid saw in a quantity
+    sampled on either side of a touching point), the bracket is halved towards the end
+    whose sign the midpoint does not share, as a plain bisection would."""
+    from scipy.optimize import brentq
+
+    fa, fb = f(a), f(b)
+    if fa == 0:
+        return a
+    if fb == 0:
+        return b
+    if (fa > 0) != (fb > 0):
+        return float(brentq(f, a, b, xtol=1e-300, rtol=1e-12, maxiter=200))
     for _ in range(60):
         mid = 0.5 * (a + b)
         fm = f(mid)

@@ -559,7 +559,13 @@ def design(analysis: Analysis, spec: DesignSpec | None = None) -> Design:
             coeffs, req = spec_polynomial(o, lam, where)
             _check_stable_poles(req, where, spec.allow_unstable, warn)
             if exact:
-                # a discrete state feedback on the sampled chain (design/exact.py)
+                # a discrete state feedback on the sampled chain (design/exact.py). First the
+                # continuous chain's gains held in double: where they cannot place the poles,
+                # the sampled chain's (the same poles crowded at exp(lambda T) near z = 1) cannot
+                # either, and the refusal comes before a sampled design of minutes
+                cg = outer_gains(coeffs)
+                limits.check_placed_poles(
+                    req, np.concatenate([[1.0], limits.gain_floats(cg[::-1], where)]), cg, where)
                 from .exact import outer_design
                 a_out = (analysis.ude_form.a_bar[i] if structure.model == "ude_form"
                          else [0.0] * lam)

@@ -385,12 +385,20 @@ def measured_gain(a_bar, tau: float, order: int, T: float, where: str) -> tuple:
 
 # ------------------------------------------------------------------ the controllers
 def build_discrete_eso(analysis, *, structure: str, m_gains, L, realisation: str,
-                       sample_time: float, form: str, ext, docs):
+                       sample_time: float, form: str, ext, docs, delay: int = 0):
     """The exact discrete ESO controller: per output the state is the predicted estimate
     ``zp`` of ``(y, ..., y^(lam-1), delta)`` (``ext[i]`` disturbance states, ``d_hat =
     delta_1``); ``u`` from the corrected ``zc = zp + Lc (y - zp_1)`` (``current``) or from
     ``zp`` (``predictive``); ``x_next = Phi zc + Gamma (B0 ua)_i`` or ``Phi zp + Gamma
-    (B0 ua)_i + Lp (y - zp_1)``. ``docs(i, form)``: the state documentation of output ``i``."""
+    (B0 ua)_i + Lp (y - zp_1)``. ``docs(i, form)``: the state documentation of output ``i``.
+
+    ``delay = 1`` (``[design].computation_delay``): the ``u`` computed at ``k`` is applied
+    over the sample after. The state gains the held inputs ``p`` (``p_k = u_(k-1)``, what
+    the plant gets over sample ``k``; ``p_(k+1) = ua``); the estimate is propagated with
+    ``B0 p``, and ``u_k`` comes from the one-step prediction ``zp_(k+1)`` (the state's
+    next value) instead of ``zc_k``/``zp_k``. With the augmented state ``(z, p)`` the
+    feedback ``w_k = ... K (r - y_hat_(k+1)) - d_hat_(k+1)`` is ``K_aug = (K Phi, K
+    Gamma)``, which places ``exp(lambda T)`` and one pole at ``z = 0`` per input."""
     from .structures.base import Builder, _syms, output_doc
     b = Builder(analysis, m_gains=m_gains, realisation=realisation)
     plant = analysis.plant
@@ -403,6 +411,8 @@ def build_discrete_eso(analysis, *, structure: str, m_gains, L, realisation: str
         s_list.extend(z)
         chans.append(z)
     w_applied = b.B0 * sp.Matrix(b.ua)
+    held = [sp.Symbol(f"s{len(s_list) + j}", real=True) for j in range(m)] if delay else []
+    w_model = b.B0 * sp.Matrix(held) if delay else w_applied   # the input over this sample
     used, x_next, init, state_doc, no_corr, d_states, pairs = [], [], [], [], {}, [], []
     for i in range(m):
         n = lams[i] + ext[i]
@@ -413,34 +423,60 @@ def build_discrete_eso(analysis, *, structure: str, m_gains, L, realisation: str
                     if form == "current" else list(zp))
         pairs.append(chain_pair_rational([float(v) for v in analysis.ude_form.a_bar[i]],
                                          sample_time, ext[i]))
-    yhat = [used[i][:lams[i]] for i in range(m)]
-    d_list = [used[i][lams[i]] for i in range(m)]
-    v = [b.outer(i, yhat[i]) for i in range(m)]
-    u = b.ude_form_control(yhat, v, d_list)
+    rows = []
     for i in range(m):
         n = lams[i] + ext[i]
         Phi, Gam = pairs[i]
         e = sp.Symbol(f"e{i}", real=True)
+        ch = []
         for k in range(n):
             row = sum((Phi[k, j] * used[i][j] for j in range(n)), sp.Integer(0)) \
-                + Gam[k, 0] * w_applied[i]
+                + Gam[k, 0] * w_model[i]
             if form == "predictive":
                 row += L[i][k] * e
-            x_next.append(row)
+            # with the delay the law uses this prediction: share it with update()
+            ch.append(b.assign(f"zq{i}_{k}", row) if delay else row)
+        rows.append(ch)
+        x_next.extend(ch)
         init.append(meas[i])
         init.extend([sp.Integer(0)] * (n - 1))
         state_doc.extend(docs(i, form))
         d_states.extend(s_list.index(q) for q in chans[i][lams[i]:])
+    est = rows if delay else used
+    yhat = [est[i][:lams[i]] for i in range(m)]
+    d_list = [est[i][lams[i]] for i in range(m)]
+    v = [b.outer(i, yhat[i]) for i in range(m)]
+    u = b.ude_form_control(yhat, v, d_list)
+    if delay:
+        s_list.extend(held)
+        x_next.extend(b.ua)
+        init.extend([sp.Integer(0)] * m)
+        state_doc.extend(held_doc(analysis.plant))
     return b.finish(structure=structure, s=tuple(s_list), meas=meas, meas_doc=meas_doc, u=u,
                     d_hat=d_list, init=init, state_doc=state_doc, no_correction=no_corr,
                     x_next=x_next, sample_time=sample_time, d_states=d_states)
 
 
-def discrete_measured_ude(b, ybars, w_applied, a_rows, *, tau, order, sample_time: float):
+def held_doc(plant) -> list:
+    """The documentation of the held inputs of a design with a computation delay."""
+    return [f"held input {name}: the u computed one sample earlier, applied over this "
+            "sample (computation delay 1)" for name in map(str, plant.inputs)]
+
+
+def discrete_measured_ude(b, ybars, w_applied, a_rows, *, tau, order, sample_time: float,
+                          w_held=None):
     """The measured UDE in discrete time (module docstring), per output: ``(s, d_hat,
-    x_next, init, state_doc)`` with ``sigma`` as the state. ``w_applied[i]``: the
-    channel's input as the plant got it; ``a_rows[i]``: the chain's ``a_bar``."""
+    x_next, init, state_doc, preds)`` with ``sigma`` as the state. ``w_applied[i]``: the
+    channel's input as the plant got it; ``a_rows[i]``: the chain's ``a_bar``.
+
+    ``w_held`` (a computation delay of one sample): the channel's input over this sample,
+    from the held inputs; the filter is driven by it, and ``preds[i] = (ybar_(k+1),
+    d_hat_(k+1))`` is the one-step prediction ``Phi (ybar_k, delta_hat_k) + Gamma w_held``
+    the law uses (``d_hat_(k+1) = (Phi_dd delta_hat_k)_1``). Without it ``preds`` is
+    None."""
     s, d_list, x_next, init, doc = [], [], [], [], []
+    preds = [] if w_held is not None else None
+    w_model = w_held if w_held is not None else w_applied
     for i, lam in enumerate(b.lams):
         k = int(order[i])
         Phi, Gam, g, c = measured_gain([float(v) for v in a_rows[i]], tau[i], k, sample_time,
@@ -451,7 +487,15 @@ def discrete_measured_ude(b, ybars, w_applied, a_rows, *, tau, order, sample_tim
         dh = [b.assign(f"dh{i}_{j}", sig[j] + g[j] * x[lam - 1]) for j in range(k)]
         d_list.append(dh[0])
         pred = sum((Phi[lam - 1, j] * x[j] for j in range(lam)), sp.Integer(0)) \
-            + Gam[lam - 1, 0] * w_applied[i]
+            + Gam[lam - 1, 0] * w_model[i]
+        if preds is not None:
+            z = list(x) + dh
+            yp = [b.assign(f"yq{i}_{r}", sum((Phi[r, j] * z[j] for j in range(lam + k)),
+                                             sp.Integer(0)) + Gam[r, 0] * w_model[i])
+                  for r in range(lam)]
+            dp = b.assign(f"dq{i}", sum((Phi[lam, lam + j] * dh[j] for j in range(k)),
+                                        sp.Integer(0)))
+            preds.append((yp, dp))
         for r in range(k):
             row = sum(((Phi[lam + r, lam + j] - g[r] * c[j]) * dh[j] for j in range(k)),
                       sp.Integer(0))
@@ -461,7 +505,20 @@ def discrete_measured_ude(b, ybars, w_applied, a_rows, *, tau, order, sample_tim
         doc.append(f"UDE state sigma1 = d_hat - g1 y^(lambda-1) for {names} (exact discrete)")
         doc.extend(f"UDE state sigma{j + 1} for {names} (d^({j}) estimate - g{j + 1} y^(lambda-1))"
                    for j in range(1, k))
-    return s, d_list, x_next, init, doc
+    return s, d_list, x_next, init, doc, preds
+
+
+def chain_prediction(b, ybars, w_held, sample_time: float) -> list:
+    """``iol`` with a computation delay: per output ``ybar_(k+1) = Phi_p ybar_k + Gamma_p
+    w_held`` on the inverted model's chain (``a_bar = 0``, no disturbance state)."""
+    out = []
+    for i, lam in enumerate(b.lams):
+        Phi, Gam = chain_pair_rational([0.0] * lam, sample_time, 0)
+        x = ybars[i]
+        out.append([b.assign(f"yq{i}_{r}", sum((Phi[r, j] * x[j] for j in range(lam)),
+                                               sp.Integer(0)) + Gam[r, 0] * w_held[i])
+                    for r in range(lam)])
+    return out
 
 
 def _fold_paper(design, Ad, Bmd, Bud, C, Dm, Dr):
@@ -501,9 +558,13 @@ def eso_linear_controller(design, T: float, kind: str = "eso"):
     Binv = np.linalg.inv(B0)
     order = design.order or (1,) * m
     kinds = [kind] * m if isinstance(kind, str) else list(kind)
-    ns = sum(lam + (order[i] if kinds[i] == "observer_ude" else 1) for i, lam in enumerate(lams))
+    ne = sum(lam + (order[i] if kinds[i] == "observer_ude" else 1) for i, lam in enumerate(lams))
+    delay = int(getattr(design, "computation_delay", 0) or 0)
+    ns = ne + (m if delay else 0)              # the held inputs p after the estimates
     nr = sum(lam + 1 for lam in lams)
     Ad, Bmd, Bud = np.zeros((ns, ns)), np.zeros((ns, m)), np.zeros((ns, m))
+    if delay:
+        Bud[ne:, :] = np.eye(m)                # p_(k+1) = ua
     Gs, Gm, Gr = np.zeros((m, ns)), np.zeros((m, m)), np.zeros((m, nr))
     so = ro = 0
     for i, lam in enumerate(lams):
@@ -527,12 +588,19 @@ def eso_linear_controller(design, T: float, kind: str = "eso"):
         sl = slice(so, so + n)
         Ad[sl, sl] = Ad_i
         Bmd[sl, i] = Bm_i
-        Bud[sl, :] = np.outer(Gam, B0[i, :])
         row = np.zeros(n)                      # w_i = ... + K (r_vec - y_hat) - d_hat
         row[:lam] = -K
         row[lam] = -1.0
-        Gs[i, sl] = row @ Es
-        Gm[i, i] = row @ Em
+        if delay:
+            # propagated with the held input; the law on the prediction zp_(k+1)
+            Ad[sl, ne:] = np.outer(Gam, B0[i, :])
+            Gs[i, sl] = row @ Ad_i
+            Gs[i, ne:] = row @ Ad[sl, ne:]
+            Gm[i, i] = row @ Bm_i
+        else:
+            Bud[sl, :] = np.outer(Gam, B0[i, :])
+            Gs[i, sl] = row @ Es
+            Gm[i, i] = row @ Em
         Gr[i, ro:ro + lam] = K - np.array(a)
         Gr[i, ro + lam] = 1.0
         so, ro = so + n, ro + lam + 1
@@ -546,11 +614,15 @@ def measured_linear_controller(design, T: float):
     m = design.plant.m
     B0 = np.array(an.ude_form.b0, float)
     Binv = np.linalg.inv(B0)
-    ns = sum(design.order)
+    nf = sum(design.order)
+    delay = int(getattr(design, "computation_delay", 0) or 0)
+    ns = nf + (m if delay else 0)              # the held inputs p after the filter states
     nm = sum(lams)
     nr = sum(lam + 1 for lam in lams)
     Ad, Bmd, Bud = np.zeros((ns, ns)), np.zeros((ns, nm)), np.zeros((ns, m))
     Gs, Gm, Gr = np.zeros((m, ns)), np.zeros((m, nm)), np.zeros((m, nr))
+    if delay:
+        Bud[nf:, :] = np.eye(m)
     so = mo = ro = 0
     for i, lam in enumerate(lams):
         k = int(design.order[i])
@@ -568,9 +640,20 @@ def measured_linear_controller(design, T: float):
         ss, sm = slice(so, so + k), slice(mo, mo + lam)
         Ad[ss, ss] = Mf
         Bmd[ss, sm] = Mf @ Em - np.outer(g, Phi[lam - 1, :lam])
-        Bud[ss, :] = np.outer(-g * Gam[lam - 1], B0[i, :])
-        Gs[i, so] = -1.0
-        Gm[i, sm] = -K - Em[0]
+        wu = np.outer(-g * Gam[lam - 1], B0[i, :])
+        if delay:
+            # the filter driven by the held input; the law on the prediction
+            # ybar_(k+1) = Phi_p ybar + Phi_pd delta_hat + Gamma_p (B0 p)_i,
+            # d_hat_(k+1) = (Phi_dd delta_hat)_1
+            Ad[ss, nf:] = wu
+            q = K @ Phi[:lam, lam:] + Phi[lam, lam:]
+            Gs[i, ss] = -q
+            Gs[i, nf:] = -(K @ Gam[:lam]) * B0[i, :]
+            Gm[i, sm] = -K @ Phi[:lam, :lam] - q @ Em
+        else:
+            Bud[ss, :] = wu
+            Gs[i, so] = -1.0
+            Gm[i, sm] = -K - Em[0]
         Gr[i, ro:ro + lam] = K - np.array(a)
         Gr[i, ro + lam] = 1.0
         so, mo, ro = so + k, mo + lam, ro + lam + 1
@@ -631,10 +714,14 @@ def inversion_linear_controller(design, T: float, *, with_ude: bool):
     J_xi, J_w, B0x = _inversion_jacobians(design)
     Binv = np.linalg.inv(B0x)
     order = design.order if with_ude else (0,) * m
-    ns = sum(order)
+    nf = sum(order)
+    delay = int(getattr(design, "computation_delay", 0) or 0)
+    ns = nf + (m if delay else 0)              # the held inputs p after the filter states
     nr = sum(lam + 1 for lam in lams)
     Ad, Bmd, Bud = np.zeros((ns, ns)), np.zeros((ns, n)), np.zeros((ns, m))
     Gs, Gm, Gr = np.zeros((m, ns)), np.zeros((m, n)), np.zeros((m, nr))
+    if delay:
+        Bud[nf:, :] = np.eye(m)
     so = xo = ro = 0
     for i, lam in enumerate(lams):
         k = int(order[i])
@@ -644,11 +731,18 @@ def inversion_linear_controller(design, T: float, *, with_ude: bool):
                             numeric=True)
         K = np.array([float(v) for v in ch["K"]])
         Jx = J_xi[xo:xo + lam]                     # this output's derivatives
-        Gm[i] = -K @ Jx - J_w[i]
         Gr[i, ro:ro + lam] = K
         Gr[i, ro + lam] = 1.0
+        Phi, Gam = _floats(ch["Phi"]), _floats(ch["Gamma"]).reshape(-1)
+        if delay:
+            # the law on the prediction ybar_(k+1) = Phi_p ybar + Phi_pd delta_hat +
+            # Gamma_p w_held, w_held = a(x) + B(x) p linearised: J_w x + B(x0) p
+            KG = K @ Gam[:lam]
+            Gm[i] = -K @ Phi[:lam, :lam] @ Jx - KG * J_w[i] - J_w[i]
+            Gs[i, nf:] = -KG * B0x[i]
+        else:
+            Gm[i] = -K @ Jx - J_w[i]
         if k:
-            Phi, Gam = _floats(ch["Phi"]), _floats(ch["Gamma"]).reshape(-1)
             g = np.array([float(v) for v in ch["g"]])
             c = np.array([float(v) for v in ch["c"]])
             Mf = Phi[lam:, lam:] - np.outer(g, c)
@@ -656,8 +750,15 @@ def inversion_linear_controller(design, T: float, *, with_ude: bool):
             ss = slice(so, so + k)
             Ad[ss, ss] = Mf
             Bmd[ss] = Mf @ Em - np.outer(g, Phi[lam - 1, :lam] @ Jx + Gam[lam - 1] * J_w[i])
-            Bud[ss] = np.outer(-g * Gam[lam - 1], B0x[i])
-            Gs[i, so] = -1.0
-            Gm[i] -= Em[0]
+            wu = np.outer(-g * Gam[lam - 1], B0x[i])
+            if delay:
+                Ad[ss, nf:] = wu
+                q = K @ Phi[:lam, lam:] + Phi[lam, lam:]
+                Gs[i, ss] = -q
+                Gm[i] -= q @ Em
+            else:
+                Bud[ss] = wu
+                Gs[i, so] = -1.0
+                Gm[i] -= Em[0]
         so, xo, ro = so + k, xo + lam, ro + lam + 1
     return _pseudo(design, T, Ad, Bmd, Bud, Binv @ Gs, Binv @ Gm, Binv @ Gr)

@@ -17,6 +17,7 @@ achieved poles, the continuous controller model and its discrete step.
     sample_time = 0.001
     discretization = "exact"          # exact | euler | tustin | zoh | rk4 (default: exact)
     observer_form = "current"         # current | predictive (observer structures)
+    computation_delay = 0             # samples (0 or 1): 1 applies u_k at k+1
     saturation = { min = -10.0, max = 10.0 }        # optional
 
 ``outer``, ``observer`` and ``ude`` are one table for every output or a list of
@@ -75,10 +76,13 @@ __all__ = ["DesignSpec", "Design", "design", "parse_pole_list", "PerOutput"]
 
 _KNOWN_KEYS = {"structure", "outer", "observer", "ude", "known_linear", "b0", "sample_time",
                "discretization", "saturation", "checks", "allow_unstable", "reference",
-               "observer_form"}
+               "observer_form", "computation_delay"}
 
 #: ``[design.checks]``: thresholds of the fragility checks (see docs/design.md,
 #: "What the verdict means"); the stability stage applies them.
+#: ``[design].computation_delay`` values (samples).
+DELAYS = (0, 1)
+
 CHECK_DEFAULTS = {"gain_margin_db": 6.0, "phase_margin_deg": 30.0, "delay_margin_samples": 2.0,
                   "min_damping": 0.2}
 
@@ -165,6 +169,12 @@ class DesignSpec:
         ``current`` (the estimate corrected with ``y_k`` before ``u_k``) or
         ``predictive``; observer structures only. Default: ``current`` with
         ``exact``, ``predictive`` (the only form an emulation has) otherwise.
+    computation_delay : int, default 0
+        Samples between the measurement and the application of the ``u`` computed
+        from it: 0 (``u_k`` applied at ``k``) or 1 (``u_k`` applied at ``k + 1``, as
+        firmware does whose step ends after the tick). An ``exact`` design is designed on
+        the model augmented with the delay (its pole at ``z = 0``); an emulated one does
+        not know of it, and the analysis and the simulation include it.
     saturation : mapping, optional
         ``{"min": ..., "max": ...}``, a number or one per input each.
     checks : mapping, optional
@@ -198,6 +208,7 @@ class DesignSpec:
     allow_unstable: bool = False
     reference: Table | None = None       # [design.reference]: the setpoint filter (codegen/refgen.py)
     observer_form: str | None = None     # current | predictive (None: the default of the method)
+    computation_delay: int = 0           # samples: 0 or 1
     #: ``(table, option)`` pairs: the tables :meth:`with_overrides` replaced, so that
     #: messages about them name the option the user wrote (``"--outer-poles"``)
     overridden: tuple = field(default=(), compare=False)
@@ -223,6 +234,11 @@ class DesignSpec:
                 except Exception as exc:    # noqa: BLE001 - an uncopyable object is not a table
                     raise DesignError(f"[design].{key} must be a table of numbers and strings, "
                                       f"got {v!r} ({exc})") from None
+        cd = self.computation_delay
+        if isinstance(cd, (bool, np.bool_)) or not isinstance(cd, (int, np.integer)) \
+                or int(cd) not in DELAYS:
+            raise DesignError(f"[design].computation_delay must be 0 or 1 (samples), got {cd!r}")
+        object.__setattr__(self, "computation_delay", int(cd))
         if not isinstance(self.overridden, tuple):
             raise DesignError(f"DesignSpec: overridden must be a tuple, got {self.overridden!r}")
 
@@ -236,7 +252,7 @@ class DesignSpec:
             raise DesignError(f"{where}: unknown key(s) {sorted(unknown)}; valid: {sorted(_KNOWN_KEYS)}")
         kw = {k: values[k] for k in ("structure", "outer", "observer", "ude", "sample_time",
                                      "discretization", "saturation", "checks", "allow_unstable",
-                                     "reference", "observer_form")
+                                     "reference", "observer_form", "computation_delay")
               if k in values}
         if not isinstance(kw.get("allow_unstable", False), bool):
             raise DesignError(f"{where}.allow_unstable must be true or false, "
@@ -249,6 +265,7 @@ class DesignSpec:
                        structure: str | None = None,
                        implemented_poles: list | PerOutput | None = None,
                        allow_unstable: bool | None = None, observer_form: str | None = None,
+                       computation_delay: int | None = None,
                        origin: str | None = None) -> "DesignSpec":
         """This spec with command-line style overrides (None: keep).
 
@@ -319,6 +336,8 @@ class DesignSpec:
             spec = replace(spec, discretization=discretization)
         if observer_form is not None:
             spec = replace(spec, observer_form=observer_form)
+        if computation_delay is not None:
+            spec = replace(spec, computation_delay=computation_delay)
         return spec
 
 
@@ -362,6 +381,9 @@ class Design:
     implemented : tuple of bool
         Per output, whether the estimator's poles are the implemented estimator's
         (:attr:`~ude_design.design.structures.base.Estimator.implemented`).
+    computation_delay : int
+        ``[design].computation_delay`` (samples, 0 or 1): the ``u`` computed at ``k``
+        is applied at ``k + computation_delay``.
     """
 
     analysis: Analysis = field(repr=False)
@@ -386,6 +408,7 @@ class Design:
     observer_form: object = None
     implemented: tuple = ()
     default_discretization: bool = False
+    computation_delay: int = 0
 
     @property
     def plant(self):
@@ -636,7 +659,8 @@ def design(analysis: Analysis, spec: DesignSpec | None = None) -> Design:
     reference_poles(spec.reference, lams, out_ach, plant.output_names)  # [design.reference]
     controller = build_controller(analysis, spec.structure, m_gains=m_gains, L=Ls, tau=taus,
                                   order=orders, realisation=realisation, sample_time=T,
-                                  discrete={"form": form} if exact else None)
+                                  discrete={"form": form, "delay": spec.computation_delay}
+                                  if exact else None)
     for text in warn:
         warnings.warn(text, UdeDesignWarning, stacklevel=2)
     return Design(
@@ -649,7 +673,7 @@ def design(analysis: Analysis, spec: DesignSpec | None = None) -> Design:
         controller=controller, warnings=tuple(warn), checks=checks,
         default_observer=bool(defaulted), observer_form=form,
         default_discretization=default_method,
-        implemented=tuple(implemented),
+        implemented=tuple(implemented), computation_delay=spec.computation_delay,
     )
 
 

@@ -60,30 +60,53 @@ def build_model_inversion(analysis, *, structure: str, m_gains, tau, order, real
     Bx = sp.Matrix(m, m, list(prog.results[nx + m:]))
     base = Program(prog.assignments, ())
     ybars = [ybar_all[b.xoff[i]:b.xoff[i] + lams[i]] for i in range(m)]
-    v = [b.outer(i, ybars[i]) for i in range(m)]
+    delay = int((discrete or {}).get("delay", 0))
+    # the outer loop of eq. 6 (with a computation delay: on the prediction, below)
+    v = None if delay else [b.outer(i, ybars[i]) for i in range(m)]
     sdot, init, state_doc = [], [], []
     uses_meas_last = False
     x_next = None
+    held, w_held, yv, d_law = [], None, ybars, None
     if discrete is not None:
         x_next = []
+        if delay:
+            # the held inputs (computation delay 1) after the filter states; the law
+            # uses the one-step prediction with w = a(x_k) + B(x_k) p
+            ns = sum(int(k) for k in order) if with_ude else 0
+            held = [sp.Symbol(f"s{ns + j}", real=True) for j in range(m)]
+            Bp = Bx * sp.Matrix(held)
+            w_held = [a_x[i] + Bp[i] for i in range(m)]
     if not with_ude:
         s = ()
         d_list = [sp.Integer(0)] * m
+        if delay:
+            from ..exact import chain_prediction
+            yv = chain_prediction(b, ybars, w_held, sample_time)
     elif discrete is not None:
         from ..exact import discrete_measured_ude
         Bua = Bx * sp.Matrix(b.ua)
-        s, d_list, x_next, init, state_doc = discrete_measured_ude(
+        s, d_list, x_next, init, state_doc, preds = discrete_measured_ude(
             b, ybars, [a_x[i] + Bua[i] for i in range(m)], [[0.0] * lam for lam in lams],
-            tau=tau, order=order, sample_time=sample_time)
+            tau=tau, order=order, sample_time=sample_time, w_held=w_held)
+        if delay:
+            yv, d_law = [p[0] for p in preds], [p[1] for p in preds]
         uses_meas_last = True
     else:
         Bua = Bx * sp.Matrix(b.ua)
         s, d_list, sdot, init, state_doc = b.measured_ude(
             ybars, v, lambda i: a_x[i] + Bua[i], tau=tau, order=order)
         uses_meas_last = True
+    n_filter = len(s)
+    if delay:
+        from ..exact import held_doc
+        s, x_next = tuple(s) + tuple(held), list(x_next) + list(b.ua)
+        init, state_doc = list(init) + [sp.Integer(0)] * m, list(state_doc) + held_doc(plant)
+    if v is None:
+        v = [b.outer(i, yv[i]) for i in range(m)]
+    d_use = d_law if d_law is not None else d_list
     adj = Bx.adjugate() if m > 1 else sp.Matrix([[1]])
     det = Bx.det(method="berkowitz") if m > 1 else Bx[0, 0]
-    rhs = sp.Matrix([v[i] - a_x[i] - d_list[i] for i in range(m)])
+    rhs = sp.Matrix([v[i] - a_x[i] - d_use[i] for i in range(m)])
     u = list(adj * rhs / det) if m > 1 else [rhs[0] / det]
     b_op = sp.Matrix(analysis.b_at_operating_point)
     threshold = 1e-6 * abs(float(b_op.det())) if m > 1 else 1e-6 * abs(float(b_op[0, 0]))
@@ -91,7 +114,7 @@ def build_model_inversion(analysis, *, structure: str, m_gains, tau, order, real
                     sdot=sdot, init=init, state_doc=state_doc, base=base, singular=det,
                     threshold=threshold, uses_meas_last=uses_meas_last, x_next=x_next,
                     sample_time=sample_time,
-                    d_states=range(len(s)) if x_next is not None else ())
+                    d_states=range(n_filter) if x_next is not None else ())
 
 
 class Iol(Structure):

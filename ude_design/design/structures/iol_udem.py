@@ -112,18 +112,35 @@ class IolUdem(MeasuredUde):
     def build(self, analysis, *, m_gains, L, tau, order, realisation, sample_time, discrete=None):
         b = Builder(analysis, m_gains=m_gains, realisation=realisation)
         meas, meas_doc, ybars = b.measured_derivatives()
-        v = [b.outer(i, ybars[i]) for i in range(b.m)]
         w_applied = b.B0 * sp.Matrix(b.ua)
         if discrete is not None:
-            # the UDE filter designed on the sampled chain (design/exact.py)
-            from ..exact import discrete_measured_ude
-            s, d_list, x_next, init, state_doc = discrete_measured_ude(
+            # the UDE filter designed on the sampled chain (design/exact.py); with a
+            # computation delay the held inputs follow the filter states, and the law
+            # uses the one-step prediction
+            from ..exact import discrete_measured_ude, held_doc
+            delay = int(discrete.get("delay", 0))
+            v = None if delay else [b.outer(i, ybars[i]) for i in range(b.m)]
+            ns = sum(int(k) for k in order)
+            held = [sp.Symbol(f"s{ns + j}", real=True) for j in range(b.m)] if delay else []
+            s, d_list, x_next, init, state_doc, preds = discrete_measured_ude(
                 b, ybars, w_applied, analysis.ude_form.a_bar, tau=tau, order=order,
-                sample_time=sample_time)
-            u = b.ude_form_control(ybars, v, d_list)
+                sample_time=sample_time,
+                w_held=b.B0 * sp.Matrix(held) if delay else None)
+            d_states = range(len(s))
+            if delay:
+                yv, dv = [p[0] for p in preds], [p[1] for p in preds]
+                s, x_next = list(s) + held, list(x_next) + list(b.ua)
+                init, state_doc = list(init) + [sp.Integer(0)] * b.m, \
+                    list(state_doc) + held_doc(analysis.plant)
+            else:
+                yv, dv = ybars, d_list
+            if v is None:
+                v = [b.outer(i, yv[i]) for i in range(b.m)]
+            u = b.ude_form_control(yv, v, dv)
             return b.finish(structure=self.name, s=s, meas=meas, meas_doc=meas_doc, u=u,
                             d_hat=d_list, init=init, state_doc=state_doc, uses_meas_last=True,
-                            x_next=x_next, sample_time=sample_time, d_states=range(len(s)))
+                            x_next=x_next, sample_time=sample_time, d_states=d_states)
+        v = [b.outer(i, ybars[i]) for i in range(b.m)]
 
         def known(i):
             return b.a_bar_times(i, ybars[i]) + w_applied[i]

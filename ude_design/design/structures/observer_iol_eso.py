@@ -153,7 +153,8 @@ class ObserverIolEso(Structure):
                            + (f" ({du})" if du else "")])
             return build_discrete_eso(analysis, structure=self.name, m_gains=m_gains, L=L,
                                       realisation=realisation, sample_time=sample_time, form=form,
-                                      ext=[1] * plant.m, docs=docs)
+                                      ext=[1] * plant.m, docs=docs,
+                                      delay=discrete.get("delay", 0))
 
         def extension(i, lam):
             du = output_unit(plant, i, lam)

@@ -274,7 +274,8 @@ class ObserverIolUdem(Structure):
                            f"{order[i]})" for j in range(1, order[i])])
             return build_discrete_eso(analysis, structure=self.name, m_gains=m_gains, L=L,
                                       realisation=realisation, sample_time=sample_time, form=form,
-                                      ext=list(order), docs=docs)
+                                      ext=list(order), docs=docs,
+                                      delay=discrete.get("delay", 0))
 
         def extension(i, lam):
             k = order[i]

@@ -201,6 +201,11 @@ def _design_overrides(args) -> dict:
             raise DesignError(f"--observer-form must be one of {', '.join(FORMS)}, got "
                               f"{args.observer_form!r}")
         out["observer_form"] = args.observer_form
+    if getattr(args, "computation_delay", None) is not None:
+        if args.computation_delay not in ("0", "1"):
+            raise DesignError(f"--computation-delay must be 0 or 1 (samples), got "
+                              f"{args.computation_delay!r}")
+        out["computation_delay"] = int(args.computation_delay)
     if getattr(args, "structure", None) is not None:
         from .design.structures import names as structure_names
         if args.structure not in structure_names():
@@ -237,6 +242,9 @@ def _add_design_options(p) -> None:
     p.add_argument("--observer-form", metavar="FORM",
                    help="current (u_k from the estimate corrected with y_k; exact only) | "
                         "predictive (observer structures)")
+    p.add_argument("--computation-delay", metavar="SAMPLES",
+                   help="0 (u_k applied at k) | 1 (u_k applied at k+1, the step ending after "
+                        "the tick; exact designs place its pole at z = 0)")
     p.add_argument("--structure", metavar="NAME", help=" | ".join(STRUCTURE_NAMES))
     p.add_argument("--allow-unstable", action="store_true",
                    help="accept unstable or zero poles (as allow_unstable = true in [design])")

@@ -365,7 +365,7 @@ def _per_decade(lo: float, hi: float, per: int) -> np.ndarray:
 
 
 def _max_stable_T(ctrl, plant, method: str, continuous_stable: bool | None,
-                  rates=None, per_decade: int = 20) -> float:
+                  rates=None, per_decade: int = 20, delay: int = 0) -> float:
     """The largest stable sample time of ``method`` (``ctrl``: a controller, or a function
     of ``T`` giving the controller at that sample time, for discrete-native structures).
 
@@ -383,7 +383,7 @@ def _max_stable_T(ctrl, plant, method: str, continuous_stable: bool | None,
             c = at(T)
         except DesignError:             # an exact redesign refused there (aliasing modes)
             return float("inf")
-        return _sampled_rho(c, plant, T, method)
+        return _sampled_rho(c, plant, T, method, delay)
     grid = _per_decade(1e-4 / w_hi, 1e4 / w_lo, per_decade)
     last_ok = None
     for T in grid:
@@ -461,9 +461,15 @@ def _clusters(c: np.ndarray, rel: float = 0.25) -> list:
     return list(groups.values())
 
 
-def _matches(cont, disc, T) -> bool:
+def _matches(cont, disc, T, extra: int = 0) -> bool:
     """Whether the discrete eigenvalues mapped back by ``ln z / T`` match the continuous
-    ones (module docstring, item 3: one to one within 10 %, clusters by their centroid)."""
+    ones (module docstring, item 3: one to one within 10 %, clusters by their centroid).
+    ``extra``: eigenvalues the continuous loop has no counterpart of (a computation
+    delay's: its held inputs, near ``z = 0``); the ``extra`` of smallest ``|z|`` are left
+    out of the match."""
+    if extra > 0 and len(disc) == len(cont) + extra:
+        disc = np.array(disc, complex)
+        disc = disc[np.argsort(np.abs(disc), kind="stable")[extra:]]
     if len(cont) != len(disc):
         return False
     if not len(cont):
@@ -488,19 +494,19 @@ def _matches(cont, disc, T) -> bool:
     return True
 
 
-def _recommended(ctrl, plant, cont_eigs, method) -> float | None:
+def _recommended(ctrl, plant, cont_eigs, method, delay: int = 0) -> float | None:
     best = None
     w_lo, w_hi = loop_rates(ctrl, plant)
     for T in series_125(1e-4 / w_hi, 10.0 / w_lo):
-        z = sampled_eigvals(ctrl, plant, T, method)
+        z = sampled_eigvals(ctrl, plant, T, method, delay)
         if not z.size or np.max(np.abs(z)) >= 1:
             continue
-        if _matches(cont_eigs, z, T):
+        if _matches(cont_eigs, z, T, len(z) - len(cont_eigs) if delay else 0):
             best = T
     return best
 
 
-def _recommended_exact(design, at_T, plant) -> float | None:
+def _recommended_exact(design, at_T, plant, delay: int = 0) -> float | None:
     """The recommended sample time of an exact discrete design: the largest of the 1-2-5
     series at which the loop redesigned there matches (:func:`_matches`) the continuous-time
     loop of the same design emulated (the same poles; the limit of the exact design as
@@ -510,7 +516,7 @@ def _recommended_exact(design, at_T, plant) -> float | None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         cont = make_design(design.analysis, replace(design.spec, discretization="zoh",
-                                                    observer_form=None))
+                                                    observer_form=None, computation_delay=0))
     ctrl_c = linear_controller(cont)
     cont_eigs = np.linalg.eigvals(closed_loop(ctrl_c, plant))
     if not _is_stable(tuple(cont_eigs), False):
@@ -522,10 +528,10 @@ def _recommended_exact(design, at_T, plant) -> float | None:
             ctrl = at_T(T)
         except DesignError:
             continue
-        z = sampled_eigvals(ctrl, plant, T, "exact")
+        z = sampled_eigvals(ctrl, plant, T, "exact", delay)
         if not z.size or np.max(np.abs(z)) >= 1:
             continue
-        if _matches(cont_eigs, z, T):
+        if _matches(cont_eigs, z, T, len(z) - len(cont_eigs) if delay else 0):
             best = T
     return best
 
@@ -637,20 +643,46 @@ def _sampled_parts(ctrl, plant, T: float, method: str):
     return Phi, Gam, Ak, Bk
 
 
-def discrete_loop_at_input(ctrl, plant, T: float, method: str, j: int) -> control.StateSpace:
-    """The sampled ``L_j(z)`` (negative-feedback convention, ``dt = T``) at plant input ``j``,
-    others closed: the sampled loop of :func:`discrete_closed_loop` broken there."""
+def _sampled_controller(ctrl, plant, T: float, method: str, delay: int = 0):
+    """``(Phi, Gam, A_k, B_k, C_k, D_k)``: :func:`_sampled_parts` with the controller's output
+    maps, the ``delay`` held controls (a computation delay of whole samples) made part of
+    the controller: its state gains ``q = (u_(k-1), ..., u_(k-delay))`` and its output is
+    the oldest, the input the plant gets (the controller's own ``u_applied`` stays the
+    ``u`` it computed, as in :func:`discrete_closed_loop`)."""
     Phi, Gam, Ak, Bk = _sampled_parts(ctrl, plant, T, method)
-    Acl, Bcl, Ccl = _broken_at_input(Phi, Gam, plant.M, Ak, Bk, ctrl.C, ctrl.Dm, j)
+    Ck, Dk = ctrl.C, ctrl.Dm
+    k = int(delay)
+    if k <= 0:
+        return Phi, Gam, Ak, Bk, Ck, Dk
+    ns, nu, nm = Ak.shape[0], Ck.shape[0], Dk.shape[1]
+    N = ns + k * nu
+    A2 = np.zeros((N, N))
+    A2[:ns, :ns] = Ak
+    A2[ns:ns + nu, :ns] = Ck                      # q_1' = u_k
+    for j in range(1, k):                         # q_(j+1)' = q_j
+        A2[ns + j * nu:ns + (j + 1) * nu, ns + (j - 1) * nu:ns + j * nu] = np.eye(nu)
+    B2 = np.vstack([Bk.reshape(ns, nm), Dk, np.zeros(((k - 1) * nu, nm))])
+    C2 = np.zeros((nu, N))
+    C2[:, ns + (k - 1) * nu:] = np.eye(nu)
+    return Phi, Gam, A2, B2, C2, np.zeros((nu, nm))
+
+
+def discrete_loop_at_input(ctrl, plant, T: float, method: str, j: int,
+                           delay: int = 0) -> control.StateSpace:
+    """The sampled ``L_j(z)`` (negative-feedback convention, ``dt = T``) at plant input ``j``,
+    others closed: the sampled loop of :func:`discrete_closed_loop` broken there (with
+    ``delay`` samples of computation delay, between the held input and the plant)."""
+    Phi, Gam, Ak, Bk, Ck, Dk = _sampled_controller(ctrl, plant, T, method, delay)
+    Acl, Bcl, Ccl = _broken_at_input(Phi, Gam, plant.M, Ak, Bk, Ck, Dk, j)
     import control      # python-control costs a second of import: only here
     return control.ss(Acl, Bcl, -Ccl, np.zeros((1, 1)), T)
 
 
-def discrete_noise_to_u(ctrl, plant, T: float, method: str) -> control.StateSpace:
-    """Measurement noise to ``u`` through the sampled loop (``dt = T``)."""
-    Phi, Gam, Ak, Bk = _sampled_parts(ctrl, plant, T, method)
+def discrete_noise_to_u(ctrl, plant, T: float, method: str, delay: int = 0) -> control.StateSpace:
+    """Measurement noise to ``u`` through the sampled loop (``dt = T``; with ``delay``, to the
+    ``u`` the plant gets)."""
+    Phi, Gam, Ak, Bk, Ck, Dk = _sampled_controller(ctrl, plant, T, method, delay)
     M = plant.M
-    Ck, Dk = ctrl.C, ctrl.Dm
     Acl = np.vstack([np.hstack([Phi + Gam @ Dk @ M, Gam @ Ck]), np.hstack([Bk @ M, Ak])])
     Bcl = np.vstack([Gam @ Dk, Bk])
     Ccl = np.hstack([Dk @ M, Ck])
@@ -806,7 +838,7 @@ def _s_t_peaks(Hf, w, Hs, L=None, T: float | None = None) -> tuple[float, float]
     return ps, pt
 
 
-def _margins_sampled(ctrl, plant, T: float, method: str) -> dict:
+def _margins_sampled(ctrl, plant, T: float, method: str, delay: int = 0) -> dict:
     """The margins of :func:`_margins` on the sampled loop (discrete-native structures):
     ``L_j(e^(j w T))`` for ``0 < w <= pi/T``; the delay margin in seconds."""
     nu = plant.B.shape[1]
@@ -814,7 +846,7 @@ def _margins_sampled(ctrl, plant, T: float, method: str) -> dict:
     w = np.logspace(np.log10(min(w_lo, np.pi / T / 10)), np.log10(np.pi / T), 2000)
     gm_db, gr_db, pm, dm, ms, mt = [], [], [], [], [], []
     for j in range(nu):
-        Lj = discrete_loop_at_input(ctrl, plant, T, method, j)
+        Lj = discrete_loop_at_input(ctrl, plant, T, method, j, delay)
         rise, fall, pmj, dmj = _sampled_crossings(Lj, T, w_lo=w_lo)
         gm_db.append(rise)
         gr_db.append(fall)
@@ -827,7 +859,7 @@ def _margins_sampled(ctrl, plant, T: float, method: str) -> dict:
         ps, pt = _s_t_peaks(Hf, w, H, (Lj.A, Lj.B, Lj.C, Lj.D), T)
         ms.append(ps)
         mt.append(pt)
-    N = discrete_noise_to_u(ctrl, plant, T, method)
+    N = discrete_noise_to_u(ctrl, plant, T, method, delay)
     Hn = _freq_z(N.A, N.B, N.C, N.D, w, T)
     noise = _peak(lambda x: _sigma_max(_freq_z(N.A, N.B, N.C, N.D, [x], T)[0]), w,
                   [_sigma_max(h) for h in Hn])
@@ -1104,7 +1136,8 @@ def _remedy(design, checks, margins) -> dict | None:
             "checks_fixed": fixed, "message": text}
 
 
-def tracking_bandwidth(ctrl, plant, T: float | None = None, method: str = "euler") -> float | None:
+def tracking_bandwidth(ctrl, plant, T: float | None = None, method: str = "euler",
+                       delay: int = 0) -> float | None:
     """The linear tracking bandwidth: the lowest frequency (rad/s) at which the sensitivity
     ``|S| = |1/(1 + L_j)|`` at a plant input reaches ``1/sqrt(2)`` (a disturbance there is
     attenuated by less than 3 dB above it), the smallest over the inputs; the sampled loop
@@ -1117,7 +1150,7 @@ def tracking_bandwidth(ctrl, plant, T: float | None = None, method: str = "euler
     w = np.logspace(np.log10(w_lo / 1e3), np.log10(w_hi), 1500)
     out = []
     for j in range(nu):
-        L = discrete_loop_at_input(ctrl, plant, T, method, j) if T is not None else \
+        L = discrete_loop_at_input(ctrl, plant, T, method, j, delay) if T is not None else \
             loop_at_input(ctrl, plant, j)
         A, B, C, D = L.A, L.B, L.C, L.D
 
@@ -1173,14 +1206,22 @@ def analyze_stability(design: Design) -> Stability:
     Acl = None if native else closed_loop(ctrl0, p_ude)
     e_impl = None if native else _sorted(np.linalg.eigvals(Acl))
     T = design.sample_time
-    D = discrete_closed_loop(ctrl0, p_ude, T, design.discretization)
-    e_disc = _sorted(sampled_eigvals(ctrl0, p_ude, T, design.discretization))
+    dly = int(getattr(design, "computation_delay", 0) or 0)
+    D = discrete_closed_loop(ctrl0, p_ude, T, design.discretization, dly)
+    e_disc = _sorted(sampled_eigvals(ctrl0, p_ude, T, design.discretization, dly))
 
     fns = ControllerFunctions(design)
     nom_point = loop_equilibrium(design, "nominal", ctrl=fns)
-    ctrl_nom, p_nom, e_nom, e_dnom = _loop_sets(design, nom_point, fns)
+    ctrl_nom, p_nom, e_nom, e_dnom = _loop_sets(design, nom_point, fns, delay_samples=dly)
     true_point = loop_equilibrium(design, "true", ctrl=fns)
-    ctrl_true, p_true, e_true, e_dtrue = _loop_sets(design, true_point, fns)
+    ctrl_true, p_true, e_true, e_dtrue = _loop_sets(design, true_point, fns, delay_samples=dly)
+    if dly:
+        notes.append(f"computation delay of {dly} sample: the sampled sets, the margins, the "
+                     "largest stable sample time and the simulation include it (the plant gets "
+                     "the u computed one sample earlier)"
+                     + ("; the exact design places its pole at z = 0" if
+                        design.discretization == "exact" else
+                        f"; the {design.discretization} emulation does not know of it"))
     exact = design.discretization == "exact"
     if native:
         why = (f"{design.structure} is a discrete-time scheme: only its sampled sets are "
@@ -1209,10 +1250,12 @@ def analyze_stability(design: Design) -> Stability:
         max_T = {design.discretization: _max_stable_T(at_T, p_nom, design.discretization,
                                                       bool(stable["discrete_nominal_plant"]),
                                                       rates=loop_rates(ctrl_nom, p_nom),
-                                                      per_decade=10 if exact else 20)}
+                                                      per_decade=10 if exact else 20,
+                                                      delay=dly)}
         rec = None
         if exact:
-            rec = _recommended_exact(design, at_T, p_nom) if stable["discrete_nominal_plant"] else None
+            rec = (_recommended_exact(design, at_T, p_nom, dly)
+                   if stable["discrete_nominal_plant"] else None)
             notes.append("exact discrete design: the largest stable and the recommended sample "
                          "time redesign the controller at each sample time (its gains depend on T); "
                          "recommended: the loop's eigenvalues mapped back (ln z / T) within 10 % "
@@ -1222,9 +1265,10 @@ def analyze_stability(design: Design) -> Stability:
                          "the largest stable sample time of the sampled loop is "
                          f"{max_T[design.discretization]:.4g} s")
     else:
-        max_T = {m: _max_stable_T(ctrl_nom, p_nom, m, stable["implemented_nominal_plant"])
+        max_T = {m: _max_stable_T(ctrl_nom, p_nom, m, stable["implemented_nominal_plant"],
+                                  delay=dly)
                  for m in EMULATIONS}
-        rec = (_recommended(ctrl_nom, p_nom, e_nom, design.discretization)
+        rec = (_recommended(ctrl_nom, p_nom, e_nom, design.discretization, dly)
                if stable["implemented_nominal_plant"] else None)
 
     # where eq. 37 and the implemented loop differ
@@ -1268,12 +1312,12 @@ def analyze_stability(design: Design) -> Stability:
     # the headline margins and the checks are the sampled loop's (its method, form and
     # delay, broken at the plant input); the continuous loop's are shown beside them
     s_ok = bool(stable["discrete_nominal_plant"])
-    margins = margins_entry(_margins_sampled(ctrl_nom, p_nom, T, design.discretization)
+    margins = margins_entry(_margins_sampled(ctrl_nom, p_nom, T, design.discretization, dly)
                             if s_ok else None, "sampled", design)
     checks = _checks(design, margins, s_plane(e_dnom, T)) if s_ok else []
     margins_cont = None
     if native:
-        interval = input_gain_interval(ctrl_nom, p_nom, T, design.discretization)
+        interval = input_gain_interval(ctrl_nom, p_nom, T, design.discretization, delay=dly)
         notes.append("input gain ratio b/b0 for which the sampled nominal-plant loop is stable: "
                      + _interval_text(interval) + ("" if exact else " (time-delay control's "
                                                    "condition at small T: 0 < b/b0 < 2)"))
@@ -1296,12 +1340,13 @@ def analyze_stability(design: Design) -> Stability:
                   "discrete": D, "controller": ctrl0, "controller_nominal": ctrl_nom,
                   "controller_true": ctrl_true, "plant_ude_form": p_ude,
                   "plant_true": p_true, "plant_nominal": p_nom,
-                  "sampled_only": native, "sample_time": T, "method": design.discretization},
+                  "sampled_only": native, "sample_time": T, "method": design.discretization,
+                  "computation_delay": dly},
     )
 
 
 def input_gain_interval(ctrl, plant, T: float, method: str, *, hi: float = 10.0,
-                        points: int = 400) -> list:
+                        points: int = 400, delay: int = 0) -> list:
     """The intervals of the input-gain ratio ``k`` (plant ``B`` scaled by ``k``) in ``(0, hi]``
     over which the sampled loop is stable, by a grid and bisection of its edges.
 
@@ -1313,7 +1358,7 @@ def input_gain_interval(ctrl, plant, T: float, method: str, *, hi: float = 10.0,
     from dataclasses import replace as _replace
 
     def ok(k):
-        return _sampled_rho(ctrl, _replace(plant, B=plant.B * k), T, method) < 1.0 - 1e-12
+        return _sampled_rho(ctrl, _replace(plant, B=plant.B * k), T, method, delay) < 1.0 - 1e-12
     ks = np.linspace(hi / points, hi, points)
     flags = [ok(k) for k in ks]
 

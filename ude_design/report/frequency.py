@@ -123,7 +123,8 @@ def loop_transfer(stability, j: int) -> control.StateSpace:
     m = stability.matrices
     ctrl = m.get("controller_nominal", m["controller"])
     if m.get("sampled_only"):
-        return discrete_loop_at_input(ctrl, m["plant_nominal"], m["sample_time"], m["method"], j)
+        return discrete_loop_at_input(ctrl, m["plant_nominal"], m["sample_time"], m["method"], j,
+                                      m.get("computation_delay", 0))
     return loop_at_input(ctrl, m["plant_nominal"], j)
 
 

@@ -327,7 +327,8 @@ def sample_time_paths(stability, method: str, T_from: float, T_to: float, steps:
             # an exact design cannot be redesigned at this T (its sampled pair loses a
             # mode in the hold): the path ends at the last sample time it exists for
             break
-        z = sampled_eigvals(c, plant, float(T), method)
+        z = sampled_eigvals(c, plant, float(T), method,
+                            stability.matrices.get("computation_delay", 0))
         Z.append(z if not Z else _track(Z[-1], z))
     return Ts[:len(Z)], np.array(Z)
 

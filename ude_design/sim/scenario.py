@@ -76,7 +76,8 @@ EXPECT = ("stable", "unstable")
 STARTS = ("bumpless", "cold")
 _CASE_KEYS = (_SIM_KEYS - {"cases"}) | {"name", "title", "structure", "observer_poles",
                                          "outer_poles", "tau", "sample_time", "discretization",
-                                         "implemented_poles", "observer_form"}
+                                         "implemented_poles", "observer_form",
+                                         "computation_delay"}
 
 
 @dataclass(frozen=True)
@@ -307,7 +308,8 @@ def default_perturbation(plant) -> float:
 
 def _overrides(case: Mapping, where: str) -> dict:
     out = {}
-    for key in ("structure", "tau", "sample_time", "discretization", "observer_form"):
+    for key in ("structure", "tau", "sample_time", "discretization", "observer_form",
+                "computation_delay"):
         if key in case:
             out[key] = case[key]
     for key in ("observer_poles", "outer_poles", "implemented_poles"):

@@ -133,7 +133,12 @@ def meas_output_map(design) -> list:
 
 def harness_source(design, name: str, which: str, bumpless: bool = False) -> str:
     """C source of the closed-loop harness for ``design``'s library ``name``
-    (``bumpless``: the library has ``init_bumpless``, used when ``u_start`` is given)."""
+    (``bumpless``: the library has ``init_bumpless``, used when ``u_start`` is given).
+
+    With ``[design].computation_delay = 1`` the plant gets, over sample ``k``, the ``u``
+    computed at ``k - 1`` (``u_hold0`` over the first sample); ``U`` records the input
+    the plant got."""
+    delay = int(getattr(design, "computation_delay", 0) or 0)
     plant = design.plant
     rhs, out = _rhs_function(plant, which)
     meas = _meas_function(design, which)
@@ -151,6 +156,7 @@ def harness_source(design, name: str, which: str, bumpless: bool = False) -> str
         return lines
 
     nm = meas.size1_out(0)
+    UP = "uh" if delay else "uu"
     src = ["/* closed-loop simulation harness (generated) */", "#include <math.h>",
            f"#include \"{name}.h\"", ""]
     src += fn(rhs, "plant_rhs", "dx", n)
@@ -161,19 +167,23 @@ def harness_source(design, name: str, which: str, bumpless: bool = False) -> str
         "long ude_sim(const double *x0, long n, int sub, double T, const double *ref,",
         "             const double *noise, const double *qstep, double blowup,",
         "             double *X, double *Y, double *U, double *D, double *S, double *M, int *RC,",
-        "             const double *u_start)",
+        "             const double *u_start, const double *u_hold0)",
         "{",
         f"    {name}_state st;",
         f"    {R} m[{NAME}_NMEAS], r[{NAME}_NREF], u[{NAME}_NU], d[{NAME}_NY];",
         f"    double x[{n}], xm[{NAME}_NMEAS], uu[{NAME}_NU], k1[{n}], k2[{n}], k3[{n}], k4[{n}], tmp[{n}];",
+        *([f"    double uh[{NAME}_NU];  /* the input the plant gets: u of the sample before */"]
+          if delay else []),
         "    long k; int i, j;",
         "    double h = T / (double)sub;",
         f"    for (i = 0; i < {n}; ++i) x[i] = x0[i];",
         f"    for (i = 0; i < {NAME}_NU; ++i) uu[i] = u_start ? u_start[i] : 0.0;",
+        *([f"    for (i = 0; i < {NAME}_NU; ++i) uh[i] = u_hold0[i];"] if delay else
+          ["    (void)u_hold0;"]),
         f"    for (i = 0; i < {n}; ++i) X[i] = x[i];",
         "    for (k = 0; k < n; ++k) {",
         "        double t = (double)k * T;",
-        "        plant_meas(x, uu, t, xm);",
+        f"        plant_meas(x, {'uh' if delay else 'uu'}, t, xm);",
         f"        for (i = 0; i < {NAME}_NMEAS; ++i) {{",
         f"            xm[i] += noise[k * {NAME}_NMEAS + i];",
         "            if (qstep[i] > 0.0) xm[i] = qstep[i] * floor(xm[i] / qstep[i] + 0.5);",
@@ -195,20 +205,23 @@ def harness_source(design, name: str, which: str, bumpless: bool = False) -> str
         src.append("        (void)S;")
     src += [
         f"        RC[k] = {name}_step(&st, m, r, u, d);",
-        f"        for (i = 0; i < {NAME}_NU; ++i) {{ uu[i] = (double)u[i]; U[k * {NAME}_NU + i] = uu[i]; }}",
+        *([f"        for (i = 0; i < {NAME}_NU; ++i) {{ uu[i] = (double)u[i]; U[k * {NAME}_NU + i] = uu[i]; }}"]
+          if not delay else
+          [f"        for (i = 0; i < {NAME}_NU; ++i) {{ uu[i] = (double)u[i]; U[k * {NAME}_NU + i] = uh[i]; }}"]),
         f"        for (i = 0; i < {NAME}_NY; ++i) D[k * {NAME}_NY + i] = (double)d[i];",
-        f"        plant_out(x, uu, t, Y + k * {m});",
+        f"        plant_out(x, {UP}, t, Y + k * {m});",
         "        for (j = 0; j < sub; ++j) {",
         "            double tj = t + (double)j * h;",
-        "            plant_rhs(x, uu, tj, k1);",
+        f"            plant_rhs(x, {UP}, tj, k1);",
         f"            for (i = 0; i < {n}; ++i) tmp[i] = x[i] + 0.5 * h * k1[i];",
-        "            plant_rhs(tmp, uu, tj + 0.5 * h, k2);",
+        f"            plant_rhs(tmp, {UP}, tj + 0.5 * h, k2);",
         f"            for (i = 0; i < {n}; ++i) tmp[i] = x[i] + 0.5 * h * k2[i];",
-        "            plant_rhs(tmp, uu, tj + 0.5 * h, k3);",
+        f"            plant_rhs(tmp, {UP}, tj + 0.5 * h, k3);",
         f"            for (i = 0; i < {n}; ++i) tmp[i] = x[i] + h * k3[i];",
-        "            plant_rhs(tmp, uu, tj + h, k4);",
+        f"            plant_rhs(tmp, {UP}, tj + h, k4);",
         f"            for (i = 0; i < {n}; ++i) x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);",
         "        }",
+        *([f"        for (i = 0; i < {NAME}_NU; ++i) uh[i] = uu[i];"] if delay else []),
         f"        for (i = 0; i < {n}; ++i) {{",
         f"            X[(k + 1) * {n} + i] = x[i];",
         "            if (!isfinite(x[i]) || fabs(x[i]) > blowup) return k + 1;",
@@ -304,7 +317,7 @@ class Simulator:
         fn = self._lib.ude_sim
         dp = ctypes.POINTER(ctypes.c_double)
         fn.argtypes = [dp, ctypes.c_long, ctypes.c_int, ctypes.c_double, dp, dp, dp, ctypes.c_double,
-                       dp, dp, dp, dp, dp, dp, ctypes.POINTER(ctypes.c_int), dp]
+                       dp, dp, dp, dp, dp, dp, ctypes.POINTER(ctypes.c_int), dp, dp]
         fn.restype = ctypes.c_long
         self._fn = fn
         self._dp = dp
@@ -360,10 +373,15 @@ class Simulator:
         # state, iol, has nothing to set: its start is init's)
         u_start = (np.ascontiguousarray([float(v) for v in plant.operating_input], dtype=float)
                    if scenario.start == "bumpless" and self.bumpless else None)
+        # with a computation delay, the input held over the first sample: the operating
+        # input for a bumpless start, 0 for a cold one (as the controller assumes)
+        u_hold0 = np.ascontiguousarray(
+            [float(v) for v in plant.operating_input] if scenario.start == "bumpless"
+            else [0.0] * m, dtype=float)
         done = self._fn(p(x0), N, scenario.substeps, T, p(ref), p(noise), p(qstep), BLOWUP,
                         p(X), p(Y), p(U), p(D), p(S), p(M),
                         RC.ctypes.data_as(ctypes.POINTER(ctypes.c_int)),
-                        p(u_start) if u_start is not None else None)
+                        p(u_start) if u_start is not None else None, p(u_hold0))
         if done < 0:
             raise SimulationError("the controller refused the first measurement (not finite)")
         done = int(done)

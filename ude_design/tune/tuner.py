@@ -190,7 +190,8 @@ def full_check(pf, table: dict, evaluator: Evaluator, *, budget: CpuBudget | Non
     ctrl, plant, T = mats["controller_nominal"], mats["plant_nominal"], design.sample_time
     sampled = None
     if st.stable.get("discrete_nominal_plant"):
-        sampled = S._margins_sampled(ctrl, plant, T, design.discretization)
+        sampled = S._margins_sampled(ctrl, plant, T, design.discretization,
+                                     design.computation_delay)
     cont = None
     if not mats.get("sampled_only") and st.stable.get("implemented_nominal_plant"):
         cont = S._margins(ctrl, plant)

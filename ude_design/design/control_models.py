@@ -136,6 +136,9 @@ def to_control(design: Design, kind: str = "closed_loop", *, plant: str = "nomin
     tag = f"{design.name}_{kind}_{plant}" + ("_sampled" if sampled else "")
     n, nu = p.B.shape
     ns = ctrl.A.shape[0]
+    # a computation delay: the sampled loop holds u one sample (held states <u>_held)
+    dly = int(getattr(design, "computation_delay", 0) or 0) if sampled else 0
+    held = [f"{u}_held" for u in nm["inputs"]] if dly else []
 
     if kind == "plant":
         if sampled:
@@ -156,11 +159,11 @@ def to_control(design: Design, kind: str = "closed_loop", *, plant: str = "nomin
         if isinstance(j, bool) or not isinstance(j, (int, np.integer)) or not 0 <= j < nu:
             raise DesignError(f"to_control: input={input!r} is not an input index 0..{nu - 1} "
                               "or name")
-        L = (discrete_loop_at_input(ctrl, p, T, method, int(j)) if sampled
+        L = (discrete_loop_at_input(ctrl, p, T, method, int(j), dly) if sampled
              else loop_at_input(ctrl, p, int(j)))
         u = nm["inputs"][j]
         return control.ss(L.A, L.B, L.C, L.D, T, inputs=[f"{u}_in"], outputs=[f"{u}_out"],
-                          states=nm["states"] + nm["ctrl_states"], name=tag)
+                          states=nm["states"] + nm["ctrl_states"] + held, name=tag)
 
     # the controller with its own control fed back: s' = Ak s + Bkm meas + Bkr ref
     if sampled and ns:
@@ -175,8 +178,14 @@ def to_control(design: Design, kind: str = "closed_loop", *, plant: str = "nomin
                           inputs=nm["meas"] + nm["ref"], outputs=nm["inputs"],
                           states=nm["ctrl_states"], name=tag)
 
-    # closed_loop: [x; s], input ref, outputs [y; u]
-    if sampled:
+    # closed_loop: [x; s] ([x; s; held u] with a computation delay), input ref, outputs [y; u]
+    if sampled and dly:
+        Phi, Gam, _, _ = _sampled_parts(ctrl, p, T, method)
+        Acl = np.block([[Phi, np.zeros((n, ns)), Gam],
+                        [Bkm @ p.M, Ak, np.zeros((ns, nu))],
+                        [ctrl.Dm @ p.M, ctrl.C, np.zeros((nu, nu))]])
+        Bcl = np.vstack([np.zeros((n, ctrl.Dr.shape[1])), Bkr, ctrl.Dr])
+    elif sampled:
         Phi, Gam, _, _ = _sampled_parts(ctrl, p, T, method)
         Acl = np.vstack([np.hstack([Phi + Gam @ ctrl.Dm @ p.M, Gam @ ctrl.C]),
                          np.hstack([Bkm @ p.M, Ak])])
@@ -188,6 +197,10 @@ def to_control(design: Design, kind: str = "closed_loop", *, plant: str = "nomin
     Ccl = np.vstack([np.hstack([Cy, np.zeros((Cy.shape[0], ns))]),
                      np.hstack([ctrl.Dm @ p.M, ctrl.C])])
     Dcl = np.vstack([np.zeros((Cy.shape[0], Bcl.shape[1])), ctrl.Dr])
+    if dly:                         # outputs [y; the u the plant gets]
+        Ccl = np.block([[Cy, np.zeros((Cy.shape[0], ns + nu))],
+                        [np.zeros((nu, n + ns)), np.eye(nu)]])
+        Dcl = np.zeros((Ccl.shape[0], Bcl.shape[1]))
     return control.ss(Acl, Bcl, Ccl, Dcl, T, inputs=nm["ref"],
                       outputs=nm["outputs"] + nm["inputs"],
-                      states=nm["states"] + nm["ctrl_states"], name=tag)
+                      states=nm["states"] + nm["ctrl_states"] + held, name=tag)

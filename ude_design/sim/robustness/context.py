@@ -207,7 +207,9 @@ class DesignContext:
         else:
             S = np.broadcast_to(np.eye(m), (B, m, m))
         P[:, len(self.varied):] = S.reshape(B, m * m)
-        delay = np.asarray(values.get("delay", np.zeros(B)), float)
+        # the design's computation delay (whole samples) comes before any drawn delay
+        delay = np.asarray(values.get("delay", np.zeros(B)), float) \
+            + int(getattr(self.design, "computation_delay", 0) or 0) * self.design.sample_time
         sc = self.scenario
         nm = len(self.map)
         noise = np.zeros((B, nm))

@@ -57,11 +57,33 @@ def axis_label(result, name: str) -> str:
     return f"{text} ({unit})" if unit else text
 
 
+def shown_value(name: str, v) -> str:
+    """A grid coordinate as the user wrote it: a categorical knob's code by its name."""
+    from ..sim.robustness.spec import CATEGORICAL, knob_value
+    if name in CATEGORICAL:
+        return str(knob_value(name, v))
+    return f"{v:.5g}"
+
+
+def _categorical_ticks(axis, axd) -> None:
+    """Ticks of a categorical knob's axis at its codes, labelled by name."""
+    if axd.get("scale") == "categorical":
+        from ..sim.robustness.spec import CATEGORICAL
+        codes = [float(CATEGORICAL[axd["name"]].index(v)) for v in axd["labels"]]
+        axis.set_ticks(codes)
+        axis.set_ticklabels([str(v) for v in axd["labels"]])
+
+
 def nominal_point(result, name: str):
     """The designer's value of ``name`` (the point marked on the maps)."""
+    from ..sim.robustness.spec import CATEGORICAL
     prep = result.prepared
     d = prep.base.design
     plant = d.plant
+    if name in CATEGORICAL:
+        value = {"discretization": d.discretization, "observer_form": d.observer_form,
+                 "computation_delay": d.computation_delay}[name]
+        return float(CATEGORICAL[name].index(value)) if value in CATEGORICAL[name] else None
     if name == "b_ratio":
         return 1.0
     if name in ("delay", "noise", "resolution"):
@@ -154,6 +176,7 @@ def grid1d_figure(result):
     axes[-1].set_xlabel(axis_label(result, name))
     if result.summary["axes"][0]["scale"] == "log":
         axes[-1].set_xscale("log")
+    _categorical_ticks(axes[-1].xaxis, result.summary["axes"][0])
     fig.suptitle(f"{result.summary['plant']}: {name} grid, case {result.summary['case']}")
     fig.tight_layout()
     return fig
@@ -225,6 +248,8 @@ def grid2d_figure(result):
         if log2:
             ax.set_yscale("log")
             _log_ticks(ax.yaxis)
+        _categorical_ticks(ax.xaxis, axd[0])
+        _categorical_ticks(ax.yaxis, axd[1])
         ax.set_xlabel(axis_label(result, n1))
         ax.set_ylabel(axis_label(result, n2))
         ax.set_title(dict(METRICS)[key])
@@ -303,7 +328,7 @@ def worst_figure(result):
         ax.set_xlabel("time (s)")
     if w["diverged"]:
         fig.text(0.5, 0.01, f"diverged at t = {t[-1]:.3f} s", ha="center", color="red")
-    params = ", ".join(f"{n} = {v:.4g}" for n, v in w["parameters"].items())
+    params = ", ".join(f"{n} = {shown_value(n, v)}" for n, v in w["parameters"].items())
     fig.suptitle(f"worst sample #{w['index']} ({w['sim_verdict']}): {params}")
     fig.tight_layout()
     return fig
@@ -416,6 +441,8 @@ def write_report(result, out_dir: str | Path | None = None) -> list:
             for d in sm["distributions"]) + ".")
     if sm["axes"]:
         lines.append("Grid: " + " x ".join(
+            f"{a['name']} in {', '.join(str(v) for v in a['labels'])} (categorical)"
+            if a.get("labels") else
             f"{a['name']} from {a['min']:g} to {a['max']:g} ({a['points']} points, {a['scale']})"
             for a in sm["axes"]) + ".")
     if sm["fixed"]:
@@ -449,7 +476,8 @@ def write_report(result, out_dir: str | Path | None = None) -> list:
     if w:
         lines += ["", f"Worst sample: #{w['index']} ({w['sim_verdict']}"
                   + (f", diverged at {w['diverged_at_s']:.3f} s" if w["diverged_at_s"] is not None else "")
-                  + "): " + ", ".join(f"{k} = {v:.5g}" for k, v in w["parameters"].items()) + "."]
+                  + "): " + ", ".join(f"{k} = {shown_value(k, v)}"
+                                      for k, v in w["parameters"].items()) + "."]
     lines += ["", "## Figures", ""]
     for (key, _, caption), p in zip(figs, paths):
         lines += [f"![{caption}]({p.name})", ""]

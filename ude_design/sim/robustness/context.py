@@ -38,7 +38,7 @@ from .harness import build_harness
 from .linear import LinearBatch, eq37_stable
 from .model import input_matrix_case, sample_plant
 from .runner import ScenarioArrays, load_harness
-from .spec import KNOBS
+from .spec import KNOBS, knob_value
 
 __all__ = ["DesignContext", "design_for", "scenario_arrays", "sim_outcomes", "noise_seed", "CLASSES",
            "STABLE_CLASSES", "constant_reference"]
@@ -59,6 +59,18 @@ def design_for(pf, case_overrides: dict, knobs: dict, *, analysis=None, origin=N
         w = float(knobs["observer_bandwidth"])
         st = structures.get(spec.structure)
         spec = replace(spec, observer=[st.bandwidth_observer(w, lam) for lam in an.relative_degree])
+    # the categorical knobs (codes of spec.CATEGORICAL)
+    if "discretization" in knobs:
+        method = knob_value("discretization", knobs["discretization"])
+        # the current form needs exact: another method takes its own (predictive) form
+        form = spec.observer_form if method == "exact" or spec.observer_form != "current" \
+            else None
+        spec = replace(spec, discretization=method, observer_form=form)
+    if "observer_form" in knobs:
+        spec = replace(spec, observer_form=knob_value("observer_form", knobs["observer_form"]))
+    if "computation_delay" in knobs:
+        spec = replace(spec, computation_delay=knob_value("computation_delay",
+                                                          knobs["computation_delay"]))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return make_design(an, spec)

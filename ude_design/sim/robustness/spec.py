@@ -19,8 +19,10 @@
 
 Grid axes may be plant parameters, ``b_ratio`` (the true input gain over ``b0``),
 the effects, and the design knobs ``tau``, ``observer_bandwidth`` (the observer's
-poles all at ``-observer_bandwidth``) and ``sample_time``; a grid has one or two
-axes. A campaign is either Monte Carlo (parameter distributions, effect ranges)
+poles all at ``-observer_bandwidth``) and ``sample_time``, and the categorical knobs
+``discretization``, ``observer_form`` and ``computation_delay``, given by their
+values (``discretization = { values = ["euler", "zoh", "exact"] }``); a grid has one
+or two axes. A campaign is either Monte Carlo (parameter distributions, effect ranges)
 or a grid (grid axes, effect grid axes), not both. Every mistake is a
 :class:`~ude_design.errors.SimulationError` naming the entry and what is valid.
 """
@@ -46,10 +48,23 @@ def _shown(value) -> str:
         return "[" + ", ".join(_shown(v) for v in value) + "]"
     return repr(value)
 
-__all__ = ["Uniform", "Normal", "Axis", "CampaignSpec", "campaign_from_table", "EFFECTS", "KNOBS"]
+__all__ = ["Uniform", "Normal", "Axis", "CampaignSpec", "campaign_from_table", "EFFECTS", "KNOBS",
+           "CATEGORICAL", "knob_value"]
 
 EFFECTS = ("delay", "noise", "resolution")
-KNOBS = ("tau", "observer_bandwidth", "sample_time")
+#: Categorical design knobs: a grid axis of named values, stored as the index of each
+#: value in this canonical order (so a knob value decodes without the spec).
+CATEGORICAL = {"discretization": ("euler", "tustin", "zoh", "rk4", "exact"),
+               "observer_form": ("current", "predictive"),
+               "computation_delay": (0, 1)}
+KNOBS = ("tau", "observer_bandwidth", "sample_time", *CATEGORICAL)
+
+
+def knob_value(name: str, code):
+    """The design value of a knob's grid coordinate (a categorical knob's code decoded)."""
+    if name in CATEGORICAL:
+        return CATEGORICAL[name][int(round(float(code)))]
+    return float(code)
 _TOP = {"seed", "samples", "case", "parameters", "grid", "effects"}
 MAX_POINTS = 100_000
 #: Largest Monte Carlo ``samples``: bounds the memory and time a campaign may take.
@@ -89,13 +104,20 @@ class Normal:
 
 @dataclass(frozen=True)
 class Axis:
+    """A grid axis; ``scale = "categorical"``: ``values`` are the codes of
+    :data:`CATEGORICAL` and ``labels`` the named values, in the order given."""
+
     name: str
     values: tuple
     scale: str = "linear"
+    labels: tuple = ()
 
     def to_dict(self) -> dict:
-        return {"name": self.name, "min": self.values[0], "max": self.values[-1],
-                "points": len(self.values), "scale": self.scale}
+        out = {"name": self.name, "min": self.values[0], "max": self.values[-1],
+               "points": len(self.values), "scale": self.scale}
+        if self.labels:
+            out["labels"] = list(self.labels)
+        return out
 
 
 @dataclass(frozen=True)
@@ -163,7 +185,7 @@ def _int(v, where: str, lo: int, hi: int) -> int:
 
 
 def _positive_names():
-    return {"b_ratio", *KNOBS}
+    return {"b_ratio", *(k for k in KNOBS if k not in CATEGORICAL)}
 
 
 def _check_sign(name: str, lo: float, where: str) -> None:
@@ -183,7 +205,26 @@ def _range(name: str, spec: Mapping, where: str) -> tuple:
     return lo, hi
 
 
+def _categorical_axis(name: str, spec, where: str) -> Axis:
+    valid = CATEGORICAL[name]
+    shown = ", ".join(_shown(v) for v in valid)
+    if not isinstance(spec, Mapping) or set(spec) != {"values"} or \
+            not isinstance(spec["values"], (list, tuple)):
+        raise SimulationError(f"{where} is a categorical knob: give {{ values = [...] }} with two "
+                              f"or more of {shown}, got {_shown(spec)}")
+    vals = spec["values"]
+    for v in vals:
+        if isinstance(v, bool) or v not in valid or type(v) is not type(valid[0]):
+            raise SimulationError(f"{where}.values: {_shown(v)} is not one of {shown}")
+    if len(vals) < 2 or len(set(vals)) != len(vals):
+        raise SimulationError(f"{where}.values needs two or more distinct values of {shown}, "
+                              f"got {_shown(vals)}")
+    return Axis(name, tuple(float(valid.index(v)) for v in vals), "categorical", tuple(vals))
+
+
 def _axis(name: str, spec, where: str) -> Axis:
+    if name in CATEGORICAL:
+        return _categorical_axis(name, spec, where)
     if not isinstance(spec, Mapping) or set(spec) - {"min", "max", "points", "scale"} \
             or not {"min", "max", "points"} <= set(spec):
         raise SimulationError(f"{where} must be {{ min = ..., max = ..., points = N }} "
@@ -386,6 +427,10 @@ def campaign_from_table(table: Mapping | None, plant_file, *, samples: int | Non
                               f"perturbed ({', '.join(perturbs)}); choose a case with plant = \"true\"")
     if "observer_bandwidth" in varied and not _has_observer(structure):
         raise SimulationError(f"[robustness.grid].observer_bandwidth needs a structure with an "
+                              f"observer ({', '.join(_observer_structures())}); case {case!r} uses "
+                              f"{structure}")
+    if "observer_form" in varied and not _has_observer(structure):
+        raise SimulationError(f"[robustness.grid].observer_form needs a structure with an "
                               f"observer ({', '.join(_observer_structures())}); case {case!r} uses "
                               f"{structure}")
     if "tau" in varied and not _has_ude_filter(structure):

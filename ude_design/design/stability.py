@@ -996,7 +996,9 @@ def _is_stable(vals, discrete: bool) -> bool | None:
 
 def _loop_sets(design, point, ctrl_fns, *, values=None, input_scale=1.0, delay_samples=0):
     """(controller, plant, continuous eigenvalues, discrete eigenvalues) at ``point``
-    (continuous: None for a discrete-native structure)."""
+    (continuous: None for a discrete-native structure). The sampled loop has the design's
+    ``computation_delay`` and ``delay_samples`` more."""
+    delay_samples = int(delay_samples) + int(getattr(design, "computation_delay", 0) or 0)
     ctrl = linear_controller_at(design, point, ctrl_fns)
     plant = linear_plant_at(design, point, values=values, input_scale=input_scale)
     cont = None if structures.of(design).discrete_native else \
@@ -1089,7 +1091,8 @@ def _remedy(design, checks, margins) -> dict | None:
             if not _is_stable(disc, True):
                 return None
             alt_m = margins_entry(_margins_sampled(ctrl, plant, alt.sample_time,
-                                                   alt.discretization), "sampled", alt)
+                                                   alt.discretization, alt.computation_delay),
+                                  "sampled", alt)
             cont = s_plane(disc, alt.sample_time)
     except Exception:  # noqa: BLE001 - a remedy that cannot be designed is no remedy
         return None
@@ -1105,12 +1108,12 @@ def _remedy(design, checks, margins) -> dict | None:
              if margins.get("defined") and alt_m["noise_gain"] > 0 else None)
     # the cost beside the benefit: how fast each rejects a disturbance at the plant input
     bw_alt = tracking_bandwidth(ctrl, plant, alt.sample_time if structures.of(alt).discrete_native
-                                else None, alt.discretization)
+                                else None, alt.discretization, alt.computation_delay)
     try:
         p0 = loop_equilibrium(design, "nominal")
         c0, q0, _, _ = _loop_sets(design, p0, ControllerFunctions(design))
         bw_now = tracking_bandwidth(c0, q0, design.sample_time if structures.of(design).discrete_native
-                                    else None, design.discretization)
+                                    else None, design.discretization, design.computation_delay)
     except Exception:  # noqa: BLE001 - the design's own loop was analysed above; no number then
         bw_now = None
 
@@ -1212,9 +1215,9 @@ def analyze_stability(design: Design) -> Stability:
 
     fns = ControllerFunctions(design)
     nom_point = loop_equilibrium(design, "nominal", ctrl=fns)
-    ctrl_nom, p_nom, e_nom, e_dnom = _loop_sets(design, nom_point, fns, delay_samples=dly)
+    ctrl_nom, p_nom, e_nom, e_dnom = _loop_sets(design, nom_point, fns)
     true_point = loop_equilibrium(design, "true", ctrl=fns)
-    ctrl_true, p_true, e_true, e_dtrue = _loop_sets(design, true_point, fns, delay_samples=dly)
+    ctrl_true, p_true, e_true, e_dtrue = _loop_sets(design, true_point, fns)
     if dly:
         notes.append(f"computation delay of {dly} sample: the sampled sets, the margins, the "
                      "largest stable sample time and the simulation include it (the plant gets "
@@ -1436,6 +1439,8 @@ def loop_verdict(design, *, values=None, input_scale: float = 1.0, delay_samples
     note = point.note
     if delay_samples:
         note += f"; delay of {int(delay_samples)} samples in the sampled loop only"
+    if getattr(design, "computation_delay", 0):
+        note += f"; the design's computation delay of {design.computation_delay} sample too"
     if cont is None:
         note += f"; {design.structure} is discrete-time: no continuous-time verdict"
     return LoopVerdict(_is_stable(cont, False), _is_stable(disc, True), cont, disc, point.found,

@@ -213,13 +213,14 @@ class Evaluator:
         if which == "true" and (point.frozen or not point.found):
             self.true_frozen = bool(point.frozen)      # a time-varying plant stays one
             return None
-        ctrl, plant, _, disc = S._loop_sets(design, point, fns)
+        dly = int(getattr(design, "computation_delay", 0) or 0)
+        ctrl, plant, _, disc = S._loop_sets(design, point, fns)   # with its computation delay
         rho = max((abs(z) for z in disc), default=0.0)
         if rho >= 1.0 - 1e-12:
             viol[f"{tag}stable"] = _violation(rho, 1.0, rho - 1.0 + 1e-12, "|z| over 1")
             return None
         T = design.sample_time
-        m = sampled_margins(ctrl, plant, T, design.discretization)
+        m = sampled_margins(ctrl, plant, T, design.discretization, delay=dly)
         for c in S._checks(design, m, S.s_plane(disc, T)):
             if not c["passed"]:
                 v, lim = c["value"], c["threshold"]

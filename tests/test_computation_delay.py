@@ -321,3 +321,20 @@ def test_cli_refuses_a_bad_delay_in_one_line():
     assert p.returncode == 2
     assert p.stderr.count("\n") == 1 and "--computation-delay must be 0 or 1" in p.stderr
     assert "Traceback" not in p.stderr
+
+
+@needs_cc
+@pytest.mark.parametrize("structure", ["observer_iol_eso", "iol_udem"])
+def test_float_builds_of_delayed_designs_pass_the_float_check(structure):
+    """The float library of an exact design with the delay, replayed against the double
+    one on the design's scenario, within the float-adequacy bounds."""
+    from ude_design.verify.host import float_adequacy
+    plant = ex.double_integrator()
+    extra = {"observer": {"bandwidth": 100.0}} if structure == "observer_iol_eso" else \
+        {"ude": {"tau": 0.01}}
+    d = _design(plant, known_linear="none", structure=structure, sample_time=0.002,
+                discretization="exact", outer={"poles": [-10.0, -10.0]}, computation_delay=1,
+                **extra)
+    sc = scenario_from_table({"duration": 1.0, "reference": "0.5"}, plant)
+    ok, why = float_adequacy(d, sc)
+    assert ok, why

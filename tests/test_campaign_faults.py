@@ -50,7 +50,9 @@ noise = 0.0002
 
 def _one_error_line(capsys) -> str:
     captured = capsys.readouterr()
-    lines = captured.err.strip().splitlines()
+    # the plain progress lines a campaign writes off a terminal come before the error
+    lines = [ln for ln in captured.err.strip().splitlines()
+             if not ln.startswith(("samples ", "scan "))]
     assert len(lines) == 1 and lines[0].startswith("error: "), captured.err
     assert "Traceback" not in captured.err
     return lines[0]

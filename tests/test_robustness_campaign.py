@@ -36,6 +36,11 @@ noise = 0.0002
 """
 
 
+def _without_progress(err: str) -> list:
+    """stderr's lines without the plain progress lines a campaign writes off a terminal."""
+    return [ln for ln in err.strip().splitlines() if not ln.startswith(("samples ", "scan "))]
+
+
 def _samples(out):
     return json.loads((Path(out) / "robustness.json").read_text())["samples"]
 
@@ -174,7 +179,7 @@ def test_resume_after_sigint_ends_with_the_uninterrupted_records(big, tmp_path):
     os.killpg(proc.pid, signal.SIGINT)           # Ctrl-C: the whole process group
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
-    lines = err.strip().splitlines()
+    lines = _without_progress(err)
     assert len(lines) == 1 and lines[0].startswith("error: interrupted") and "--resume" in lines[0]
     kept = sorted((out / "checkpoint").glob("chunk-*.json"))
     assert 0 < len(kept) < 24                    # 3000 samples: 24 chunks of 125
@@ -273,6 +278,23 @@ def test_a_plant_file_without_a_table_is_refused(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
+def test_progress_off_a_terminal_is_plain_lines_at_each_tenth():
+    import io
+    from ude_design.sim.robustness.progress import Progress
+    stream = io.StringIO()                       # not a terminal
+    bar = Progress(200, "samples", stream=stream)
+    bar.begin(0)
+    for k in range(1, 201):
+        bar.update(k)
+    bar.close()
+    lines = stream.getvalue().splitlines()
+    assert "\r" not in stream.getvalue()
+    assert [ln.split(" (")[0] for ln in lines] == [f"samples {20 * j}/200" for j in range(11)]
+    quiet = io.StringIO()
+    Progress(10, enabled=False, stream=quiet).update(10)
+    assert quiet.getvalue() == ""
+
+
 @pytest.mark.slow
 def test_progress_bar_only_on_a_terminal(mc_file, tmp_path, monkeypatch):
     import pty
@@ -335,12 +357,15 @@ def test_a_killed_worker_keeps_the_finished_chunks(big, tmp_path):
     os.kill(kids[0], signal.SIGKILL)             # one worker process, by its id
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 1, err
-    lines = err.strip().splitlines()
+    lines = _without_progress(err)
     assert len(lines) == 1 and "worker process died" in lines[0] and "--resume" in lines[0]
     assert list((out / "checkpoint").glob("chunk-*.json"))
     done = subprocess.run(cmd + ["--resume"], env=ENV, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
-    assert done.stderr == ""                     # no progress bar off a terminal
+    # off a terminal: plain progress lines, no bar (no carriage return)
+    assert "\r" not in done.stderr
+    assert all(ln.startswith(("samples ", "scan ")) for ln in done.stderr.splitlines()), done.stderr
+    assert "samples 3000/3000 (100 %)" in done.stderr
     assert _samples(out) == ref
 
 

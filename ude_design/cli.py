@@ -700,8 +700,7 @@ def _cmd_robustness(args) -> int:
         res = run_campaign(args.plant, args.output, samples=count(args.samples, "--samples", 1),
                            seed=count(args.seed, "--seed", 0), workers=workers,
                            scheduler=args.scheduler, resume=args.resume, force=args.force,
-                           progress=sys.stderr.isatty() and not args.json and not _quiet(args),
-                           report=True)
+                           progress=not args.json and not _quiet(args), report=True)
     except CampaignInterrupted as exc:
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 130 if exc.signal_interrupt else 1

@@ -44,6 +44,7 @@ import json
 import math
 import os
 import re
+import sys
 import time
 import tomllib
 from dataclasses import dataclass, field
@@ -628,7 +629,8 @@ def run_campaign(plant: str, out_dir: str | Path | None = None, *, samples: int 
     resume : bool
         Continue an interrupted campaign in ``out_dir``.
     progress : bool
-        Draw a progress bar on stderr.
+        Show progress on stderr: a bar on a terminal, plain lines off one (and a line
+        before each of the b_ratio and delay scans).
     prepared : Prepared, optional
         A campaign already prepared by :func:`prepare_campaign` (skips preparing it again).
     report : bool
@@ -786,7 +788,9 @@ def _finish(prep, out, plan, done, pending, bar, t_start, t_exec0, t_lin, lin_ra
               "design_points": len(pending) if spec.knobs else 0}
     from .scans import answers, linear_boundary, worst_trajectory
     summary = summarize(records, prep, timing)
-    summary["answers"] = answers(prep, summary)
+    summary["answers"] = answers(
+        prep, summary, say=(lambda line: print(line, file=bar.stream, flush=True)) if bar.enabled
+        else None)
     boundary = linear_boundary(prep, records)
     worst = worst_trajectory(prep, records, summary["worst"])
     summary["seconds"] = time.perf_counter() - t_start

@@ -1,4 +1,9 @@
-"""A one-line progress bar on stderr: count, rate, ETA (only on a terminal)."""
+"""Progress on stderr: a one-line bar (count, rate, ETA) on a terminal, plain lines off one.
+
+Hand-written rather than ``tqdm``: the bar is these few lines, and the fallback a log
+wants (a plain line at each tenth, no carriage returns) is what ``tqdm`` does not do
+off a terminal without a wrapper of the same size; no dependency for it.
+"""
 
 from __future__ import annotations
 
@@ -11,8 +16,10 @@ __all__ = ["Progress"]
 class Progress:
     """``update(done)`` redraws ``label  done/total  pct |####----|  rate/s  ETA``.
 
-    Silent unless ``enabled`` (the caller decides: stderr is a terminal and no
-    ``--json``). Redraws at most ten times a second.
+    Silent unless ``enabled`` (the caller decides: no ``--json``, no ``-q``). On a
+    terminal it redraws at most ten times a second; off one (a log, a pipe) it writes a
+    plain line ``label done/total (pct %), rate/s`` at each tenth of the total and at the
+    end, without carriage returns.
     """
 
     def __init__(self, total: int, label: str = "samples", *, enabled: bool = True,
@@ -22,6 +29,9 @@ class Progress:
         self.enabled = enabled
         self.stream = stream or sys.stderr
         self.width = width
+        isatty = getattr(self.stream, "isatty", None)
+        self.tty = bool(isatty()) if callable(isatty) else False
+        self._tenth = -1
         self.t0 = time.perf_counter()
         self.start = 0
         self._last = 0.0
@@ -48,8 +58,21 @@ class Progress:
         return (f"{self.label} {self.done}/{self.total} {100 * frac:5.1f}% "
                 f"|{'#' * fill}{'-' * (self.width - fill)}| {rate:8.1f}/s  ETA {eta}")
 
+    def plain(self) -> str:
+        el = max(time.perf_counter() - self.t0, 1e-9)
+        rate = (self.done - self.start) / el
+        return (f"{self.label} {self.done}/{self.total} ({100 * self.done / self.total:.0f} %), "
+                f"{rate:.1f}/s")
+
     def _draw(self, force: bool = False) -> None:
         if not self.enabled:
+            return
+        if not self.tty:
+            tenth = int(10 * self.done / self.total)
+            if tenth > self._tenth:
+                self._tenth = tenth
+                self.stream.write(self.plain() + "\n")
+                self.stream.flush()
             return
         now = time.perf_counter()
         if not force and now - self._last < 0.1 and self.done < self.total:
@@ -59,7 +82,9 @@ class Progress:
         self.stream.flush()
 
     def close(self) -> None:
-        if self.enabled:
+        if self.enabled and self.tty:
             self._draw(force=True)
             self.stream.write("\n")
             self.stream.flush()
+        elif self.enabled:
+            self._draw()

@@ -222,15 +222,18 @@ def _delay_answer(ctx) -> dict:
                     "first one not stable (null at 0; the grid's edge, flagged, when none)"}
 
 
-def answers(prep, summary: dict) -> dict:
-    """``summary["answers"]`` (module docstring)."""
+def answers(prep, summary: dict, say=None) -> dict:
+    """``summary["answers"]`` (module docstring); ``say(line)`` before each scan."""
+    say = say or (lambda _line: None)
     out: dict = {}
     ctx = _scan_context(prep, ["b_ratio"]) if prep.base.S1 is not None else None
     if ctx is not None:
+        say("scan b_ratio: the linear verdict on a fine grid, then simulations at its edges")
         out["b_ratio"] = _b_ratio_answer(ctx)
     else:
         out["b_ratio"] = {"note": "the case plant's input gain B(x0) is singular: no b_ratio"}
         ctx = _scan_context(prep, [])
+    say("scan delay: whole samples in the linear verdict, a quarter-sample grid simulated")
     out["delay"] = _delay_answer(ctx)
     if prep.spec.kind == "monte_carlo":
         out["stable_probability"] = {"value": summary["stable_fraction"],

@@ -13,6 +13,12 @@ import os
 import shutil
 import tempfile
 
+# BLAS on one thread, as the command line runs it (ude_design/cli.py): the suite's
+# matrices are small, and two workers each spinning BLAS threads on two cores make a
+# 9 x 9 expm 300 times slower. Before numpy is imported (conftest comes first).
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
 _WORKER = os.environ.get("PYTEST_XDIST_WORKER")
 if _WORKER:
     _TMP = tempfile.mkdtemp(prefix=f"ude_design_tests_{_WORKER}_")

@@ -15,8 +15,15 @@ import time
 import warnings
 from typing import Sequence
 
-from . import __version__
-from .errors import UdeDesignError
+# BLAS on one thread, unless the user says otherwise: every matrix here is small (a
+# loop of tens of states), and OpenBLAS's threads on a 9 x 9 expm cost 300 times the
+# work itself on a busy machine (6.8 ms against 0.02 ms, benchmarks/blas_threads.py).
+# Set before numpy is imported (nothing above imports it), inherited by the workers.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+from . import __version__  # noqa: E402
+from .errors import UdeDesignError  # noqa: E402
 
 __all__ = ["main"]
 

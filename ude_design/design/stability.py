@@ -397,6 +397,11 @@ def _max_stable_T(ctrl, plant, method: str, continuous_stable: bool | None,
         return 0.0
     lo, hi = last_ok, T
     for _ in range(50):
+        # the answer is lo to 6 significant digits: once both ends round alike, every
+        # point between them does too (rounding is monotonic), and so would the end of
+        # the remaining bisection
+        if f"{lo:.6g}" == f"{hi:.6g}":
+            break
         mid = np.sqrt(lo * hi)
         if rho_at(mid) < 1.0 - 1e-12:
             lo = mid
@@ -573,16 +578,32 @@ def _resolvent(A, B, C):
 _SCHUR_CACHE: dict = {}
 
 
+def _resolvent_at(A, B, C, s) -> np.ndarray:
+    """``C (s_k I - A)^-1 B`` for every ``s_k`` of the array ``s``: for a small ``A`` one
+    stacked LAPACK solve (the same ``gesv`` per point as :func:`_resolvent`'s, so the same
+    numbers, without a Python call per point), else :func:`_resolvent` point by point."""
+    n = A.shape[0]
+    s = np.asarray(s, complex).reshape(-1)
+    if n < _SCHUR_N:
+        out = np.empty((len(s), C.shape[0], B.shape[1]), complex)
+        I = np.eye(n)
+        for a in range(0, len(s), 1024):          # bounded memory on long grids
+            blk = s[a:a + 1024]
+            X = np.linalg.solve(blk[:, None, None] * I[None] - A[None],
+                                np.broadcast_to(B, (len(blk),) + B.shape).astype(complex))
+            out[a:a + len(blk)] = C[None] @ X
+        return out
+    res = _resolvent(A, B, C)
+    return np.array([res(sk) for sk in s]).reshape(len(s), C.shape[0], B.shape[1])
+
+
 def _freq(A, B, C, D, w) -> np.ndarray:
     n = A.shape[0]
     out = np.empty((len(w), C.shape[0], B.shape[1]), complex)
     if not n:
         out[:] = D
         return out
-    res = _resolvent(A, B, C)
-    for k, wk in enumerate(w):
-        out[k] = res(1j * wk) + D
-    return out
+    return _resolvent_at(A, B, C, 1j * np.asarray(w, float)) + D
 
 
 def _broken_at_input(A, B, M, Ak, Bk, Ck, Dk, j: int):
@@ -697,10 +718,7 @@ def _freq_z(A, B, C, D, w, T) -> np.ndarray:
     if not n:
         out[:] = D
         return out
-    res = _resolvent(A, B, C)
-    for k, wk in enumerate(w):
-        out[k] = res(np.exp(1j * wk * T)) + D
-    return out
+    return _resolvent_at(A, B, C, np.exp(1j * np.asarray(w, float) * T)) + D
 
 
 def _sampled_crossings(Lj, T: float, points: int = 4000, w_lo: float = 1e-4) -> tuple:

@@ -119,6 +119,10 @@ def save_figure(fig: Figure, path: str | Path, fmt: str | None = None) -> Path:
             buf = io.BytesIO()
             fig.savefig(buf, format="png", dpi=DPI)
             img = Image.open(io.BytesIO(buf.getvalue())).convert("RGB")
-            img.quantize(colors=256, method=Image.Quantize.MEDIANCUT).save(path, format="PNG",
-                                                                           optimize=True)
+            # a 256-colour palette by the fast octree (a tenth of median cut's time on a
+            # plot's few colours and their antialiasing) and zlib's default level: the
+            # figure stage's cost is matplotlib's drawing, not the file
+            # (benchmarks/figure_cost.py)
+            img.quantize(colors=256, method=Image.Quantize.FASTOCTREE).save(
+                path, format="PNG", compress_level=6)
     return path

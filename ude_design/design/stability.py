@@ -606,6 +606,26 @@ def _freq(A, B, C, D, w) -> np.ndarray:
     return _resolvent_at(A, B, C, 1j * np.asarray(w, float)) + D
 
 
+@dataclass(frozen=True)
+class StateMatrices:
+    """``(A, B, C, D)`` of a loop (``dt``: None continuous, else the sample time): what
+    the analysis reads of a state-space model, without importing python-control (a
+    second of import) for it. The public functions give a ``control.StateSpace``."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    dt: float | None = None
+
+
+def _model(A, B, C, D, dt=None, raw: bool = False):
+    if raw:
+        return StateMatrices(A, B, C, D, dt)
+    import control      # python-control costs a second of import: only here
+    return control.ss(A, B, C, D) if dt is None else control.ss(A, B, C, D, dt)
+
+
 def _broken_at_input(A, B, M, Ak, Bk, Ck, Dk, j: int):
     """``(A_cl, B_cl, C_cl)`` of the loop of plant ``(A, B, M)`` and controller ``(A_k, B_k,
     C_k, D_k)`` broken at plant input ``j`` (the other inputs closed): input the signal
@@ -624,16 +644,16 @@ def _broken_at_input(A, B, M, Ak, Bk, Ck, Dk, j: int):
     return Acl, Bcl, Ccl
 
 
-def loop_at_input(ctrl, plant, j: int) -> control.StateSpace:
-    """``L_j(s)`` (negative-feedback convention) at plant input ``j``, others closed."""
+def loop_at_input(ctrl, plant, j: int, *, raw: bool = False) -> control.StateSpace:
+    """``L_j(s)`` (negative-feedback convention) at plant input ``j``, others closed
+    (``raw``: as :class:`StateMatrices`)."""
     Ak = ctrl.A + ctrl.Bu @ ctrl.C
     Bk = ctrl.Bm + ctrl.Bu @ ctrl.Dm
     Acl, Bcl, Ccl = _broken_at_input(plant.A, plant.B, plant.M, Ak, Bk, ctrl.C, ctrl.Dm, j)
-    import control      # python-control costs a second of import: only here
-    return control.ss(Acl, Bcl, -Ccl, np.zeros((1, 1)))
+    return _model(Acl, Bcl, -Ccl, np.zeros((1, 1)), raw=raw)
 
 
-def noise_to_u(ctrl, plant) -> control.StateSpace:
+def noise_to_u(ctrl, plant, *, raw: bool = False) -> control.StateSpace:
     A, B, M = plant.A, plant.B, plant.M
     Ak = ctrl.A + ctrl.Bu @ ctrl.C
     Bk = ctrl.Bm + ctrl.Bu @ ctrl.Dm
@@ -641,8 +661,7 @@ def noise_to_u(ctrl, plant) -> control.StateSpace:
     Acl = np.vstack([np.hstack([A + B @ Dk @ M, B @ Ck]), np.hstack([Bk @ M, Ak])])
     Bcl = np.vstack([B @ Dk, Bk])
     Ccl = np.hstack([Dk @ M, Ck])
-    import control      # python-control costs a second of import: only here
-    return control.ss(Acl, Bcl, Ccl, Dk)
+    return _model(Acl, Bcl, Ccl, Dk, raw=raw)
 
 
 def _sampled_parts(ctrl, plant, T: float, method: str):
@@ -689,17 +708,17 @@ def _sampled_controller(ctrl, plant, T: float, method: str, delay: int = 0):
 
 
 def discrete_loop_at_input(ctrl, plant, T: float, method: str, j: int,
-                           delay: int = 0) -> control.StateSpace:
+                           delay: int = 0, *, raw: bool = False) -> control.StateSpace:
     """The sampled ``L_j(z)`` (negative-feedback convention, ``dt = T``) at plant input ``j``,
     others closed: the sampled loop of :func:`discrete_closed_loop` broken there (with
     ``delay`` samples of computation delay, between the held input and the plant)."""
     Phi, Gam, Ak, Bk, Ck, Dk = _sampled_controller(ctrl, plant, T, method, delay)
     Acl, Bcl, Ccl = _broken_at_input(Phi, Gam, plant.M, Ak, Bk, Ck, Dk, j)
-    import control      # python-control costs a second of import: only here
-    return control.ss(Acl, Bcl, -Ccl, np.zeros((1, 1)), T)
+    return _model(Acl, Bcl, -Ccl, np.zeros((1, 1)), T, raw=raw)
 
 
-def discrete_noise_to_u(ctrl, plant, T: float, method: str, delay: int = 0) -> control.StateSpace:
+def discrete_noise_to_u(ctrl, plant, T: float, method: str, delay: int = 0, *,
+                        raw: bool = False) -> control.StateSpace:
     """Measurement noise to ``u`` through the sampled loop (``dt = T``; with ``delay``, to the
     ``u`` the plant gets)."""
     Phi, Gam, Ak, Bk, Ck, Dk = _sampled_controller(ctrl, plant, T, method, delay)
@@ -707,8 +726,7 @@ def discrete_noise_to_u(ctrl, plant, T: float, method: str, delay: int = 0) -> c
     Acl = np.vstack([np.hstack([Phi + Gam @ Dk @ M, Gam @ Ck]), np.hstack([Bk @ M, Ak])])
     Bcl = np.vstack([Gam @ Dk, Bk])
     Ccl = np.hstack([Dk @ M, Ck])
-    import control      # python-control costs a second of import: only here
-    return control.ss(Acl, Bcl, Ccl, Dk, T)
+    return _model(Acl, Bcl, Ccl, Dk, T, raw=raw)
 
 
 def _freq_z(A, B, C, D, w, T) -> np.ndarray:
@@ -864,7 +882,7 @@ def _margins_sampled(ctrl, plant, T: float, method: str, delay: int = 0) -> dict
     w = np.logspace(np.log10(min(w_lo, np.pi / T / 10)), np.log10(np.pi / T), 2000)
     gm_db, gr_db, pm, dm, ms, mt = [], [], [], [], [], []
     for j in range(nu):
-        Lj = discrete_loop_at_input(ctrl, plant, T, method, j, delay)
+        Lj = discrete_loop_at_input(ctrl, plant, T, method, j, delay, raw=True)
         rise, fall, pmj, dmj = _sampled_crossings(Lj, T, w_lo=w_lo)
         gm_db.append(rise)
         gr_db.append(fall)
@@ -877,7 +895,7 @@ def _margins_sampled(ctrl, plant, T: float, method: str, delay: int = 0) -> dict
         ps, pt = _s_t_peaks(Hf, w, H, (Lj.A, Lj.B, Lj.C, Lj.D), T)
         ms.append(ps)
         mt.append(pt)
-    N = discrete_noise_to_u(ctrl, plant, T, method, delay)
+    N = discrete_noise_to_u(ctrl, plant, T, method, delay, raw=True)
     Hn = _freq_z(N.A, N.B, N.C, N.D, w, T)
     noise = _peak(lambda x: _sigma_max(_freq_z(N.A, N.B, N.C, N.D, [x], T)[0]), w,
                   [_sigma_max(h) for h in Hn])
@@ -969,7 +987,7 @@ def _margins(ctrl, plant) -> dict:
     w = np.logspace(np.log10(w_lo / 1e3), np.log10(w_hi * 1e3), 3000)
     gm_db, gr_db, pm, dm, ms, mt = [], [], [], [], [], []
     for j in range(nu):
-        Lj = loop_at_input(ctrl, plant, j)
+        Lj = loop_at_input(ctrl, plant, j, raw=True)
         A, B, C, D = Lj.A, Lj.B, Lj.C, Lj.D
 
         def H(wk, A=A, B=B, C=C, D=D):
@@ -984,7 +1002,7 @@ def _margins(ctrl, plant) -> dict:
         ps, pt = _s_t_peaks(H, w, Hs, (A, B, C, D))
         ms.append(ps)
         mt.append(pt)
-    N = noise_to_u(ctrl, plant)
+    N = noise_to_u(ctrl, plant, raw=True)
     Hn = _freq(N.A, N.B, N.C, N.D, w)
     noise = _peak(lambda x: _sigma_max(_freq(N.A, N.B, N.C, N.D, [x])[0]), w,
                   [_sigma_max(h) for h in Hn])
@@ -1171,8 +1189,8 @@ def tracking_bandwidth(ctrl, plant, T: float | None = None, method: str = "euler
     w = np.logspace(np.log10(w_lo / 1e3), np.log10(w_hi), 1500)
     out = []
     for j in range(nu):
-        L = discrete_loop_at_input(ctrl, plant, T, method, j, delay) if T is not None else \
-            loop_at_input(ctrl, plant, j)
+        L = discrete_loop_at_input(ctrl, plant, T, method, j, delay, raw=True) \
+            if T is not None else loop_at_input(ctrl, plant, j, raw=True)
         A, B, C, D = L.A, L.B, L.C, L.D
 
         def s_mag(x, A=A, B=B, C=C, D=D):

@@ -118,7 +118,7 @@ def sampled_margins(ctrl, plant, T: float, method: str, points: int = LEAN_POINT
     w = np.concatenate([np.logspace(np.log10(min(w_lo, wn / 10)), np.log10(wn), points)[:-1], [wn]])
     gm, gr, pm, dm, ms, mt = [], [], [], [], [], []
     for j in range(nu):
-        L = S.discrete_loop_at_input(ctrl, plant, T, method, j, delay)
+        L = S.discrete_loop_at_input(ctrl, plant, T, method, j, delay, raw=True)
         A, B, C, D = L.A, L.B, L.C, L.D
         Hs = _freq_z_batch(A, B, C, D, w, T)[:, 0, 0]
 
@@ -132,7 +132,7 @@ def sampled_margins(ctrl, plant, T: float, method: str, points: int = LEAN_POINT
         a, b = S._s_t_peaks(H, w, Hs)
         ms.append(a)
         mt.append(b)
-    N = S.discrete_noise_to_u(ctrl, plant, T, method, delay)
+    N = S.discrete_noise_to_u(ctrl, plant, T, method, delay, raw=True)
     Hn = _freq_z_batch(N.A, N.B, N.C, N.D, w, T)
     sig = np.linalg.svd(Hn, compute_uv=False)[:, 0]
     noise = S._peak(lambda x: S._sigma_max(_freq_z_batch(N.A, N.B, N.C, N.D, [x], T)[0]), w, sig)

@@ -139,29 +139,16 @@ def test_exact_design_places_the_delay_pole_at_zero(tmp_path, case, T):
     assert np.max(np.abs(np.real(np.poly(D0)) - want)) > 1e-6
 
 
-def _feedback_gain(T, pole):
-    """K with det(zI - Phi + Gamma K) = (z - exp(pole T))^2 on the ZOH double integrator
-    (input y''), solved from the characteristic polynomial's affine dependence on K."""
-    Phi = np.array([[1.0, T], [0.0, 1.0]])
-    Gam = np.array([T * T / 2, T])
-
-    def coeffs(K):
-        return np.real(np.poly(Phi - np.outer(Gam, K)))[1:]
-    c0 = coeffs(np.zeros(2))
-    J = np.column_stack([coeffs(np.eye(2)[j]) - c0 for j in range(2)])
-    return np.linalg.solve(J, np.real(np.poly([np.exp(pole * T)] * 2))[1:] - c0)
-
-
 def _reference_delayed_adrc(meas, T, b0=0.75, w_o=100.0, pole=-10.0):
     """u_k of the current-form discrete linear ADRC with a one-sample computation delay
-    (setpoint 0): Herbst's current-observer gains, the correction with y_k, the
-    one-step prediction with the input the plant gets over sample k (u_(k-1), 0 at the
+    (setpoint 0): Herbst's current-observer gains and the feedback solved from its
+    polynomial (tests/test_exact_discrete.py), the correction with y_k, the one-step
+    prediction with the input the plant gets over sample k (u_(k-1), 0 at the
     start) and the state feedback on that prediction."""
-    b = math.exp(-w_o * T)
-    L = np.array([1 - b ** 3, 1.5 * (1 - b) ** 2 * (1 + b) / T, (1 - b) ** 3 / T ** 2])
+    L = ex._herbst_current_gains(w_o, T)
     Phi = np.array([[1.0, T, T * T / 2], [0.0, 1.0, T], [0.0, 0.0, 1.0]])
     Gam = np.array([b0 * T * T / 2, b0 * T, 0.0])
-    K = _feedback_gain(T, pole)
+    K = ex._discrete_feedback(T, pole)
     zp = np.array([meas[0], 0.0, 0.0])
     held, out = 0.0, []
     for y in meas:
@@ -179,21 +166,10 @@ def test_delayed_current_eso_is_the_published_adrc_with_a_predictor(tmp_path, T)
     d = _design(ex.double_integrator(), known_linear="none", structure="observer_iol_eso",
                 sample_time=T, discretization="exact", outer={"poles": [-10.0, -10.0]},
                 observer={"bandwidth": 100.0}, computation_delay=1)
-    lib = tmp_path / "lib"
-    write_library(generate_library(d, "double"), lib)
-    ctl = load_controller(lib)
-    rng = np.random.default_rng(11)
-    meas = np.cumsum(rng.normal(0.0, 0.01, 400))
-    ref = np.zeros(3)
-    assert ctl.init(meas[:1]) == 0
-    got = []
-    for y in meas:
-        rc, u, _ = ctl.output([y], ref)
-        assert rc == 0
-        assert ctl.update([y], ref, u) == 0       # the u output() returned, as applied
-        got.append(float(u[0]))
+    meas = np.cumsum(np.random.default_rng(11).normal(0.0, 0.01, 400))
+    got = ex.library_controls(d, tmp_path, meas)   # update() gets the u output() returned
     want = _reference_delayed_adrc(meas, T)
-    assert np.max(np.abs(np.array(got) - want)) <= 1e-9 * np.max(np.abs(want))
+    assert np.max(np.abs(got - want)) <= 1e-9 * np.max(np.abs(want))
 
 
 def _c_maps_loop(d, tmp_path, delay: int):

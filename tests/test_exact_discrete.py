@@ -310,6 +310,23 @@ def _reference_adrc(meas, T, b0=0.75, w_o=100.0, pole=-10.0):
     return np.array(out)
 
 
+def library_controls(d, tmp_path, meas) -> np.ndarray:
+    """``u_k`` of the compiled double library on a measurement sequence (setpoint 0; each
+    ``update`` gets the ``u`` its ``output`` returned)."""
+    lib = tmp_path / "lib"
+    write_library(generate_library(d, "double"), lib)
+    ctl = load_controller(lib)
+    ref = np.zeros(len(d.controller.ref))
+    assert ctl.init(meas[:1]) == 0
+    got = []
+    for y in meas:
+        rc, u, _ = ctl.output([y], ref)
+        assert rc == 0
+        assert ctl.update([y], ref, u) == 0
+        got.append(float(u[0]))
+    return np.array(got)
+
+
 @needs_cc
 @pytest.mark.parametrize("T", [0.001, 0.005])
 def test_current_eso_is_the_published_discrete_adrc(tmp_path, T):
@@ -317,34 +334,16 @@ def test_current_eso_is_the_published_discrete_adrc(tmp_path, T):
                 sample_time=T, discretization="exact", outer={"poles": [-10.0, -10.0]},
                 observer={"bandwidth": 100.0}, observer_form="current")
     assert np.allclose(np.array(d.L[0], float), _herbst_current_gains(100.0, T), rtol=1e-12)
-    lib = tmp_path / "lib"
-    write_library(generate_library(d, "double"), lib)
-    ctl = load_controller(lib)
-    rng = np.random.default_rng(7)
-    meas = np.cumsum(rng.normal(0.0, 0.01, 400))
-    ref = np.zeros(3)
-    assert ctl.init(meas[:1]) == 0
-    got = []
-    for y in meas:
-        rc, u, _ = ctl.output([y], ref)
-        assert rc == 0
-        assert ctl.update([y], ref, u) == 0
-        got.append(u[0])
+    meas = np.cumsum(np.random.default_rng(7).normal(0.0, 0.01, 400))
+    got = library_controls(d, tmp_path, meas)
     want = _reference_adrc(meas, T)
     assert np.max(np.abs(np.array(got) - want)) <= 1e-9 * np.max(np.abs(want))
     # the predictive form (u from an estimate that has not seen y_k) differs
     p = _design(double_integrator(), structure="observer_iol_eso", sample_time=T,
                 discretization="exact", outer={"poles": [-10.0, -10.0]},
                 observer={"bandwidth": 100.0}, observer_form="predictive")
-    write_library(generate_library(p, "double"), tmp_path / "pred")
-    cp = load_controller(tmp_path / "pred")
-    cp.init(meas[:1])
-    other = []
-    for y in meas:
-        _, u, _ = cp.output([y], ref)
-        cp.update([y], ref, u)
-        other.append(u[0])
-    assert np.max(np.abs(np.array(other) - want)) > 1e-3 * np.max(np.abs(want))
+    other = library_controls(p, tmp_path / "pred", meas)
+    assert np.max(np.abs(other - want)) > 1e-3 * np.max(np.abs(want))
 
 
 def test_estimator_poles_are_exactly_at_exp_minus_w_T():

@@ -15,6 +15,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from ude_design.jsonout import dumps
+
 CHILD = r'''
 import time, warnings, json
 import numpy as np, scipy.linalg
@@ -56,8 +58,9 @@ def main() -> None:
           f"(load average {os.getloadavg()[0]:.2f})")
     res = Path(__file__).resolve().parent / "results"
     res.mkdir(exist_ok=True)
-    (res / "blas_threads.json").write_text(json.dumps(
-        {"rows": rows, "ratio": ratio, "load_average": os.getloadavg()[0]}, indent=2) + "\n")
+    (res / "blas_threads.json").write_text(dumps("benchmark", {
+        "benchmark": Path(__file__).stem, "cpus": os.cpu_count(),
+        "load_average": list(os.getloadavg()), "rows": rows, "ratio": ratio}))
 
 
 if __name__ == "__main__":

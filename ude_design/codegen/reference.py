@@ -58,11 +58,13 @@ class ReferenceController:
         shape = np.broadcast_shapes(*(v.shape[1:] for v in (x, meas, ref, ua) if v.ndim > 1)) \
             if any(v.ndim > 1 for v in (x, meas, ref, ua)) else ()
         args = [*x, *meas, *ref, *ua]
-        vals = [np.broadcast_to(np.asarray(v, float), shape) for v in self._f_all(*args)]
+        vals = self._f_all(*args)
+        if shape:       # one sample (shape ()): the scalars as they are, no broadcast per entry
+            vals = [np.broadcast_to(np.asarray(v, float), shape) for v in vals]
         nu, ny, ns = self.nu, self.ny, self.nstate
-        u = np.array(vals[:nu])
-        d = np.array(vals[nu:nu + ny])
-        xn = np.array(vals[nu + ny:nu + ny + ns]).reshape((ns,) + shape)
+        u = np.array(vals[:nu], float)
+        d = np.array(vals[nu:nu + ny], float)
+        xn = np.array(vals[nu + ny:nu + ny + ns], float).reshape((ns,) + shape)
         det = np.array(vals[-1]) if self.has_singular else None
         return u, d, xn, det
 

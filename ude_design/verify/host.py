@@ -68,6 +68,7 @@ from ..model.plantfile import thaw
 from ..design.linear import _operating_subs, operating_measurement, operating_reference
 from ..sim.plantsim import PlantModel
 from ..codegen.reference import ReferenceController
+from .batch import loop_run, step_outputs
 from .pil import MIN_SAMPLES, pil_bounds, pil_scenario, pil_sequence, worst_channel, worst_text
 
 if TYPE_CHECKING:
@@ -500,35 +501,8 @@ def step_equivalence(design, ctl, settings: VerifySettings | None = None) -> Ste
     ok: np.ndarray = np.ones(N, bool)
     if det is not None:
         ok &= np.abs(det) >= ref.singular_threshold * 10
-    nu, ny, ns = ref.nu, ref.ny, ref.nstate
-    c_u = np.zeros((nu, N))
-    c_d = np.zeros((ny, N))
-    c_xn = np.zeros((ns, N))
-    s_u_c = np.zeros((nu, N))
-    s_d_c = np.zeros((ny, N))
-    s_xn = np.zeros((ns, N))
-    for k in range(N):
-        if not ok[k]:
-            continue
-        if ns:
-            ctl.set_x(X[:, k])
-        rc, u, d = ctl.output(M[:, k], Rf[:, k])
-        if rc != 0:
-            ok[k] = False
-            continue
-        c_u[:, k], c_d[:, k] = u, d
-        rc = ctl.update(M[:, k], Rf[:, k], UA[:, k])
-        if rc != 0:
-            ok[k] = False
-            continue
-        c_xn[:, k] = ctl.x
-        if ns:
-            ctl.set_x(X[:, k])
-        rc, u, d = ctl.step(M[:, k], Rf[:, k])
-        if rc != 0:
-            ok[k] = False
-            continue
-        s_u_c[:, k], s_d_c[:, k], s_xn[:, k] = u, d, ctl.x
+    c_u, c_d, c_xn, s_u_c, s_d_c, s_xn, ok = step_outputs(design, ctl, X, M, Rf, UA, ok,
+                                                          start=settings.start)
     # absolute floors of S_j: the sampling half-widths (module docstring)
     floor_u, floor_d = np.array(ranges.u), np.array(ranges.dhat)
     floor_x = np.array(ranges.state)
@@ -584,8 +558,7 @@ def closed_loop(design, ctl, settings: VerifySettings | None = None, *, stable: 
     if not stable:
         return ClosedLoopResult(0.0, 0.0, 0.0, duration, bound, ran=False,
                                 note="the design's sampled loop is unstable; no closed-loop comparison")
-    plant = PlantModel(design, "true")
-    ref = ReferenceController(design)
+    plant, ref = "true", None              # built on a miss of the reference run's memo
     x0 = np.array(settings.initial_state, float)
     r = np.array(operating_reference(design))
     runs, diverged = _closed_loop_runs(design, ctl, plant, ref, x0, r, N, settings.substeps,
@@ -622,48 +595,122 @@ def _at_rest(run) -> bool:
 def _closed_loop_runs(design, ctl, plant, ref, x0, r, N, substeps, start="cold"):
     """``([(U, Y, D) of the C, (U, Y, D) of the reference], reference diverged)``;
     ``start = "bumpless"`` starts both at the operating input (a design without a
-    controller state, iol, has nothing to set: init)."""
-    from ..model.scales import state_scales
-    T = design.sample_time
-    blowup = _BLOWUP * state_scales(design.plant)
-    runs = []
-    diverged = False
+    controller state, iol, has nothing to set: init).
+
+    The C runs in the batched harness (:func:`ude_design.verify.batch.loop_run`: the
+    plant in C, the whole run in one call), the reference controller on the plant in
+    Python (:func:`_python_run`; the same run for the double and the float library,
+    so it is kept for the next call: :func:`_reference_run`). ``plant`` is a
+    :class:`~ude_design.sim.plantsim.PlantModel` or its ``which`` (``"true"``,
+    ``"nominal"``); ``ref`` the design's :class:`ReferenceController` or None."""
+    which = plant if isinstance(plant, str) else plant.which
     bumpless = start == "bumpless" and bool(ctl.manifest.get("init_bumpless"))
+    c = loop_run(design, ctl, which, x0, r, N, substeps, start)
+    U, Y, D = (_cut(a, c.u, c.x, c.completed, _blowup(design)) for a in (c.u, c.y, c.d_hat))
+    runs_ref, diverged = _reference_run(design, plant, ref, x0, r, N, substeps, bumpless)
+    return [(U, Y, D), runs_ref], diverged
+
+
+def _blowup(design) -> np.ndarray:
+    from ..model.scales import state_scales
+    return _BLOWUP * state_scales(design.plant)
+
+
+def _cut(a, U, X, completed, blowup) -> np.ndarray:
+    """``a`` with its rows zeroed from the first sample at which the run stops, as
+    :func:`_python_run` stops: ``u`` or the plant's state not finite, or a state beyond
+    ``blowup`` (or the C's end, ``completed``)."""
+    k = int(completed)
+    bad = ~np.all(np.isfinite(U[:k]), axis=1) | ~np.all(np.isfinite(X[:k]), axis=1) \
+        | np.any(np.abs(X[:k]) > blowup, axis=1)
+    if bad.any():
+        k = int(np.argmax(bad))
+    out = np.array(a, float)
+    out[k:] = 0.0
+    return out
+
+
+#: The last reference runs: key -> (design, runs, diverged) (:func:`_reference_run`).
+_REFERENCE_RUNS: dict = {}
+
+
+def _reference_run(design, plant, ref, x0, r, N, substeps, bumpless):
+    """:func:`_python_run` of the reference controller, kept for the next call with the
+    same design (the same object), plant, start and run (the double and the float
+    library's checks share it). Its arrays are read-only."""
+    which = plant if isinstance(plant, str) else plant.which
+    key = (id(design), which, np.asarray(x0, float).tobytes(), np.asarray(r, float).tobytes(),
+           int(N), int(substeps), bool(bumpless))
+    hit = _REFERENCE_RUNS.get(key)
+    if hit is not None and hit[0] is design:
+        return hit[1], hit[2]
+    if isinstance(plant, str):
+        plant = PlantModel(design, plant)
+    run, diverged = _python_run(design, plant, ref or ReferenceController(design), x0, r, N,
+                                substeps, bumpless)
+    for a in run:
+        a.setflags(write=False)
+    while len(_REFERENCE_RUNS) >= 4:
+        _REFERENCE_RUNS.pop(next(iter(_REFERENCE_RUNS)))
+    _REFERENCE_RUNS[key] = (design, run, diverged)
+    return run, diverged
+
+
+def _python_closed_loop_runs(design, ctl, plant, ref, x0, r, N, substeps, start="cold"):
+    """:func:`_closed_loop_runs` as it was before the batched harness: the C stepped
+    through ctypes sample by sample on the plant in Python. The reference of
+    ``tests/test_verify_batch.py``, which compares the two paths."""
+    bumpless = start == "bumpless" and bool(ctl.manifest.get("init_bumpless"))
+    plant = PlantModel(design, plant) if isinstance(plant, str) else plant
+    ref = ref or ReferenceController(design)
+    c, _ = _python_run(design, plant, ctl, x0, r, N, substeps, bumpless)
+    rr, diverged = _python_run(design, plant, ref, x0, r, N, substeps, bumpless)
+    return [c, rr], diverged
+
+
+def _python_run(design, plant, controller, x0, r, N, substeps, bumpless):
+    """``((U, Y, D), diverged)``: ``controller`` (a :class:`ReferenceController`, or a
+    loaded library stepped through ctypes) in closed loop with ``plant``
+    (:class:`~ude_design.sim.plantsim.PlantModel`, RK4 in Python); the run stops at the
+    first sample whose ``u`` or state is not finite or whose state is beyond
+    :data:`_BLOWUP` times its scale (its rows and those after stay 0)."""
+    T = design.sample_time
+    blowup = _blowup(design)
+    is_ref = isinstance(controller, ReferenceController)
+    diverged = False
     u0 = np.array([float(v) for v in design.plant.operating_input], float)
-    for which in ("c", "ref"):
-        x = x0.copy()
-        u_prev = u0.copy() if bumpless else np.zeros(design.plant.m)
-        meas = plant.measure(x, 0.0, u_prev)
-        if which == "c":
-            rc = ctl.init_bumpless(meas, u0) & ~32 if bumpless else ctl.init(meas)
-            if rc != 0:
-                raise VerificationError("the C library refused the initial measurement")
+    x = np.array(x0, float)
+    u_prev = u0.copy() if bumpless else np.zeros(design.plant.m)
+    meas = plant.measure(x, 0.0, u_prev)
+    if not is_ref:
+        rc = controller.init_bumpless(meas, u0) & ~32 if bumpless else controller.init(meas)
+        if rc != 0:
+            raise VerificationError("the C library refused the initial measurement")
+    else:
+        s = controller.init_bumpless(meas, u0) if bumpless else controller.init(meas)
+    U = np.zeros((N, design.plant.m))
+    Y = np.zeros((N, design.plant.m))
+    D = np.zeros((N, design.plant.m))
+    for k in range(N):
+        t = k * T
+        meas = plant.measure(x, t, u_prev)
+        if not is_ref:
+            rc, u, d = controller.step(meas, r)
+            u = np.asarray(u, float)
         else:
-            s = ref.init_bumpless(meas, u0) if bumpless else ref.init(meas)
-        U = np.zeros((N, design.plant.m))
-        Y = np.zeros((N, design.plant.m))
-        D = np.zeros((N, design.plant.m))
-        for k in range(N):
-            t = k * T
-            meas = plant.measure(x, t, u_prev)
-            if which == "c":
-                rc, u, d = ctl.step(meas, r)
-                u = np.asarray(u, float)
-            else:
-                u, d = ref.output(s, meas, r)
-                s, _ = ref.update(s, meas, r, u)
-                u = np.asarray(u, float)
-            if not np.all(np.isfinite(u)) or not np.all(np.isfinite(x)) \
-                    or np.any(np.abs(x) > blowup):
-                diverged = diverged or which == "ref"
-                break
-            U[k] = u
-            D[k] = np.asarray(d, float).reshape(-1)
-            Y[k] = plant.outputs(x, t)
-            x = plant.advance(x, u, t, T, substeps)
-            u_prev = u
-        runs.append((U, Y, D))
-    return runs, diverged
+            u, d = controller.output(s, meas, r)
+            s, _ = controller.update(s, meas, r, u)
+            u = np.asarray(u, float)
+        if not np.all(np.isfinite(u)) or not np.all(np.isfinite(x)) \
+                or np.any(np.abs(x) > blowup):
+            diverged = True
+            break
+        U[k] = u
+        D[k] = np.asarray(d, float).reshape(-1)
+        Y[k] = plant.outputs(x, t)
+        x = plant.advance(x, u, t, T, substeps)
+        u_prev = u
+    return (U, Y, D), diverged
 
 
 def _default_scenario(design):

@@ -8,7 +8,8 @@ which simulates ``B`` samples over ``N`` controller samples in one call:
 * time outer, samples inner: the terms of the plant that depend on ``t`` alone
   are computed once per time step (at the ``2 substeps + 1`` RK4 stage times)
   and shared by every sample of the batch; the reference is an array shared too;
-* per sample: measure (``+ noise``, rounded to the resolution), ``step`` the
+* per sample: measure (with the input applied at the end of the last interval,
+  ``u0`` before the first sample; ``+ noise``, rounded to the resolution), ``step`` the
   controller, delay ``u`` by the sample's delay, integrate the plant by classical
   RK4 with ``substeps`` steps (a delay that is not a whole number of substeps
   splits the substep in which the delayed input switches), and accumulate the
@@ -22,6 +23,12 @@ which simulates ``B`` samples over ``N`` controller samples in one call:
   sample's noise does not depend on which batch or worker runs it;
 * a state that is not finite or beyond ``1e6`` ends that sample: a verdict
   (``unstable``), not a crash.
+
+The same translation unit holds ``ude_step_batch``, host verification's step
+equivalence (:mod:`ude_design.verify.batch`): ``output``, ``update`` and ``step`` of
+the library on an array of samples in one call. The library included is the
+double one generated from the design (the campaign) or any library's own files
+(``lib``: verification includes the double or float library under test).
 
 The harness is compiled with ``-O3 -ffp-contract=off`` (no fused multiply-add
 contraction, so the results do not depend on the compiler's choice).
@@ -109,9 +116,10 @@ def _cfun(fname, exprs, groups, outvar, outn, prefix):
 
 
 def harness_source(design, sp_plant: SamplePlant, name: str,
-                   bumpless: bool = False) -> tuple[str, dict]:
+                   bumpless: bool = False, precision: str = "double") -> tuple[str, dict]:
     """C source of the batched harness and its metadata (sizes, time terms);
-    ``bumpless``: every sample starts with ``init_bumpless`` at ``u0`` ([simulation].start)."""
+    ``bumpless``: every sample starts with ``init_bumpless`` at ``u0`` ([simulation].start);
+    ``precision``: the included library's (meta only: the C follows ``<name>_real``)."""
     plant = design.plant
     n, m = plant.n, plant.m
     c = design.controller
@@ -130,7 +138,8 @@ def harness_source(design, sp_plant: SamplePlant, name: str,
            f"#include \"{name}.c\"", "",
            f"#define NX {n}", f"#define NU {m}", f"#define NP {max(len(ps), 1)}", f"#define NTT {ntt}",
            f"#define NM {NAME}_NMEAS", f"#define NR {NAME}_NREF", f"#define NS {ns}",
-           f"#define NOUT {NOUT}", "#define W (3 * NU + NS + NX + NM)", ""]
+           f"#define NOUT {NOUT}", "#define W (3 * NU + NS + NX + NM)",
+           f"#define ND {NAME}_NY", "#define WS (2 * (NU + ND + NS))", ""]
     src += _cfun("time_terms", [e for _, e in terms], [("t", [TIME], "scalar")], "tt", ntt, "a")
     src += _cfun("plant_rhs", rhs, groups, "dx", n, "b")
     src += _cfun("plant_out", out, groups, "y", m, "c")
@@ -163,7 +172,14 @@ def harness_source(design, sp_plant: SamplePlant, name: str,
     body = _C_BODY.replace("@STATE_TRAJ@", "                for (i = 0; i < NS; ++i) row[3 * NU + i] = "
                            "(double)st[b].x[i];" if ns else "")
     src += body.replace("NAME_", f"{name}_").splitlines()
-    meta = {"name": name, "n": n, "m": m, "nmeas": nmeas, "nref": nref, "nstate": ns,
+    step = _C_STEP
+    for key, text in (("@SET_X@", "s->x[i] = X[k * NS + i];"),
+                      ("@GET_X1@", "o[NU + ND + i] = (double)s->x[i];"),
+                      ("@GET_X2@", "o[2 * NU + 2 * ND + NS + i] = (double)s->x[i];")):
+        step = step.replace(key, f"        for (i = 0; i < NS; ++i) {text}" if ns else "")
+    src += step.replace("NAME_", f"{name}_").splitlines()
+    meta = {"name": name, "precision": precision, "n": n, "m": m, "nmeas": nmeas, "nref": nref,
+            "nstate": ns, "ny": len(c.d_hat),
             "np": len(ps), "ntt": len(tts), "time_terms": [sp.sstr(e) for _, e in terms],
             "varied": list(sp_plant.varied), "which": sp_plant.which, "nout": NOUT,
             "out_fields": list(OUT_FIELDS), "traj_width": 3 * m + ns + n + nmeas}
@@ -281,9 +297,13 @@ int ude_batch(long B, long N, int sub, double T, double blowup, const double *x0
             double f, dsteps;
             int rc;
             if (o[1] != 0.0) continue;
-            /* measurements and outputs of a plant with relative degree >= 1 do not depend
-               on u; they get the operating input */
-            for (i = 0; i < NU; ++i) uu[i] = u0[i];
+            dsteps = delay[b] / T;
+            K = (long)floor(dsteps + 1e-9);
+            f = dsteps - (double)K;
+            if (f < 1e-9) f = 0.0;
+            /* what the plant receives at t: the input of the end of the last interval,
+               u_(k-K-1) (u0 before the first sample); the measurement and output see it */
+            for (i = 0; i < NU; ++i) uu[i] = k - K - 1 >= 0 ? ub[((k - K - 1) % L) * NU + i] : u0[i];
             plant_meas(x, uu, p, ttw, t, xm);
             for (i = 0; i < NM; ++i) {
                 const double sd = noise[b * NM + i], qs = qstep[b * NM + i];
@@ -353,10 +373,6 @@ int ude_batch(long B, long N, int sub, double T, double blowup, const double *x0
                 for (i = 0; i < NM; ++i) row[3 * NU + NS + NX + i] = xm[i];
             }
             /* the delayed input over [t, t + T): u_(k-K-1) before t + f T, u_(k-K) after */
-            dsteps = delay[b] / T;
-            K = (long)floor(dsteps + 1e-9);
-            f = dsteps - (double)K;
-            if (f < 1e-9) f = 0.0;
             for (i = 0; i < NU; ++i) {
                 unew[i] = k - K >= 0 ? ub[((k - K) % L) * NU + i] : u0[i];
                 uold[i] = k - K - 1 >= 0 ? ub[((k - K - 1) % L) * NU + i] : u0[i];
@@ -397,15 +413,78 @@ int ude_batch(long B, long N, int sub, double T, double blowup, const double *x0
 """
 
 
+_C_STEP = r"""
+long ude_step_width(void)
+{
+    return (long)WS;
+}
+
+/*
+ * Step equivalence of N samples, on the one state *s in the order per-sample calls
+ * would take: per sample k with ok[k] set, x = X[k]; output(M[k], R[k]) -> u, d_hat;
+ * update(M[k], R[k], UA[k]) -> the next state; x = X[k] again; step(M[k], R[k]) -> u,
+ * d_hat and the next state.  A non-zero return code clears ok[k] and ends the sample.
+ * out: N * WS doubles per sample [u, d_hat, x_next (output, update); u, d_hat, x_next
+ * (step)].
+ */
+int ude_step_batch(long N, NAME_state *s, const NAME_real *X, const NAME_real *M,
+                   const NAME_real *R, const NAME_real *UA, unsigned char *ok, double *out)
+{
+    long k;
+    int i;
+    (void)X;
+    for (k = 0; k < N; ++k) {
+        const NAME_real *mk = M + k * NM, *rk = R + k * NR;
+        double *o = out + k * WS;
+        NAME_real u[NU], d[ND];
+        if (!ok[k]) continue;
+@SET_X@
+        if (NAME_output(s, mk, rk, u, d) != 0) {
+            ok[k] = 0;
+            continue;
+        }
+        for (i = 0; i < NU; ++i) o[i] = (double)u[i];
+        for (i = 0; i < ND; ++i) o[NU + i] = (double)d[i];
+        if (NAME_update(s, mk, rk, UA + k * NU) != 0) {
+            ok[k] = 0;
+            continue;
+        }
+@GET_X1@
+@SET_X@
+        if (NAME_step(s, mk, rk, u, d) != 0) {
+            ok[k] = 0;
+            continue;
+        }
+        for (i = 0; i < NU; ++i) o[NU + ND + NS + i] = (double)u[i];
+        for (i = 0; i < ND; ++i) o[2 * NU + ND + NS + i] = (double)d[i];
+@GET_X2@
+    }
+    return 0;
+}
+"""
+
+
 def _cache_dir(cache_dir=None) -> Path:
     return guarded_cache_dir(cache_dir)
 
 
 def build_harness(design, sp_plant: SamplePlant, *, cache_dir=None,
-                  start: str = "cold") -> HarnessBuild:
-    """Generate the double library and the harness, compile (cached by content hash);
-    ``start``: the scenario's ``[simulation].start`` (a library without a controller
-    state, iol, starts with init either way).
+                  start: str = "cold", lib=None) -> HarnessBuild:
+    """Generate the double library and the harness, compile (cached by content hash).
+
+    Parameters
+    ----------
+    design : Design
+    sp_plant : SamplePlant
+        The plant the harness simulates (:func:`~.model.sample_plant`).
+    cache_dir : str or pathlib.Path, optional
+        The build cache (default: the per-user cache of :mod:`ude_design.cache`).
+    start : {"cold", "bumpless"}
+        The scenario's ``[simulation].start`` (a library without a controller state,
+        iol, starts with init either way).
+    lib : CLibrary, optional
+        The library to include (anything with ``source``, ``header`` and ``manifest``,
+        double or float); default: the double library generated from ``design``.
 
     Raises
     ------
@@ -413,9 +492,10 @@ def build_harness(design, sp_plant: SamplePlant, *, cache_dir=None,
         When the compiler fails.
     """
     name = design.plant.name
-    lib = generate_library(design, "double")
+    lib = lib if lib is not None else generate_library(design, "double")
     hsrc, meta = harness_source(design, sp_plant, name,
-                                bumpless=start == "bumpless" and bool(lib.manifest["init_bumpless"]))
+                                bumpless=start == "bumpless" and bool(lib.manifest["init_bumpless"]),
+                                precision=lib.manifest["precision"])
     cc = _cc()
     key = hashlib.sha256("\0".join([lib.source, lib.header, hsrc, " ".join(CFLAGS), cc]).encode()
                          ).hexdigest()

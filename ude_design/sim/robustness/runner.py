@@ -54,13 +54,60 @@ class BatchHarness:
                        ctypes.POINTER(ctypes.c_longlong), ctypes.c_ulonglong, ctypes.c_long,
                        dp, ctypes.c_void_p, dp, dp, dp, dp]
         self._fn = fn
+        lib.ude_step_width.restype = ctypes.c_long
+        self.step_width = int(lib.ude_step_width())
+        step = lib.ude_step_batch
+        step.restype = ctypes.c_int
+        step.argtypes = [ctypes.c_long, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p,
+                         ctypes.c_void_p, ctypes.c_void_p, ctypes.POINTER(ctypes.c_ubyte), dp]
+        self._step = step
+        self.real = np.float32 if meta.get("precision") == "float" else np.float64
+
+    def step_batch(self, state_address: int, X, M, R, UA, ok) -> tuple[np.ndarray, np.ndarray]:
+        """``output``, ``update`` and ``step`` on ``N`` samples in one call (step equivalence).
+
+        Parameters
+        ----------
+        state_address : int
+            Address of the library's state struct the samples run on, in turn (the
+            caller's, of ``state_size`` bytes: it is left as the last call left it).
+        X, M, R, UA : numpy.ndarray
+            ``(N, nstate)``, ``(N, nmeas)``, ``(N, nref)``, ``(N, nu)``: the controller
+            state, measurement, reference and applied input per sample, in the
+            library's precision.
+        ok : numpy.ndarray
+            ``(N,)`` bool: the samples to run.
+
+        Returns
+        -------
+        (out, ok)
+            ``out``: ``(N, step_width)``, per sample ``[u, d_hat, x_next]`` of
+            ``output`` and ``update`` then of ``step`` (zeros where not run);
+            ``ok``: ``ok`` cleared where a call returned a non-zero code.
+        """
+        meta = self.meta
+        N = len(ok)
+
+        def arr(a, width):
+            return np.ascontiguousarray(np.asarray(a, self.real).reshape(N, width))
+        X = arr(X, meta["nstate"]) if meta["nstate"] else np.zeros((N, 1), self.real)
+        M, R, UA = arr(M, meta["nmeas"]), arr(R, meta["nref"]), arr(UA, meta["m"])
+        flags = np.ascontiguousarray(np.asarray(ok, np.uint8).reshape(N))
+        out = np.zeros((N, self.step_width))
+        self._step(N, state_address, X.ctypes.data, M.ctypes.data, R.ctypes.data, UA.ctypes.data,
+                   flags.ctypes.data_as(ctypes.POINTER(ctypes.c_ubyte)),
+                   out.ctypes.data_as(ctypes.POINTER(ctypes.c_double)))
+        return out, flags.astype(bool)
 
     def run(self, sc: ScenarioArrays, P, delay, noise, qstep, index, seed: int, *,
-            trajectories: bool = False) -> dict:
+            trajectories: bool = False, blowup: float = BLOWUP) -> dict:
         """Simulate the samples given row by row; returns per-sample arrays (``out`` fields).
 
         ``P``: (B, np); ``delay``: (B,); ``noise``, ``qstep``: (B, nmeas); ``index``: (B,).
-        """
+        ``blowup``: a state beyond it ends the sample (``inf``: only a non-finite one).
+        With ``trajectories``, ``traj`` is ``(B, N, traj_width)``: per step ``[y, u,
+        d_hat, s, x, meas]`` (``x`` the plant's state at the sample, ``s`` the controller's
+        state after its step; zeros after the sample's end)."""
         meta = self.meta
         m, n, nm = meta["m"], meta["n"], meta["nmeas"]
         npar = max(meta["np"], 1)
@@ -92,7 +139,7 @@ class BatchHarness:
         ref = np.ascontiguousarray(sc.ref, float)
         after = np.ascontiguousarray(sc.after, np.uint8)
         u0 = np.ascontiguousarray(sc.u0, float)
-        self._fn(B, sc.N, sc.substeps, T, BLOWUP, p(x0), p(ref),
+        self._fn(B, sc.N, sc.substeps, T, blowup, p(x0), p(ref),
                  after.ctypes.data_as(ctypes.POINTER(ctypes.c_ubyte)), p(u0), p(P), p(delay),
                  p(noise), p(qstep), idx.ctypes.data_as(ctypes.POINTER(ctypes.c_longlong)),
                  ctypes.c_ulonglong(int(seed) & (2 ** 64 - 1)), L, p(ubuf),

@@ -2,9 +2,9 @@
 
 * Step equivalence: the batched call (``ude_step_batch``, the library's own source
   included in the harness) gives, bit for bit, what ``output``, ``update`` and ``step``
-  called one sample at a time through ctypes give (the per-sample loop is written here,
-  as host verification ran it before), and leaves the library's state struct as they
-  left it. Bit for bit, because both run the same C source with IEEE arithmetic:
+  called one sample at a time through ctypes give (``host._per_sample_step_outputs``,
+  the loop host verification ran before), and leaves the library's state struct as
+  they left it. Bit for bit, because both run the same C source with IEEE arithmetic:
   ``-O3`` or ``-O2``, never ``-ffast-math``, no fused multiply-add contraction.
 * Closed loop: the C controller on the plant integrated in C (one call) against the
   same controller stepped through ctypes on the plant integrated in Python
@@ -107,36 +107,6 @@ def _library(d, tmp_path, precision):
     return load_controller(lib)
 
 
-def _per_sample(ctl, X, M, R, UA, ok):
-    """Step equivalence's C side as it ran before: one ctypes call per function and sample."""
-    N = len(ok)
-    ok = ok.copy()
-    nu, ny, ns = ctl.nu, ctl.ny, ctl.nstate
-    out = [np.zeros((k, N)) for k in (nu, ny, ns, nu, ny, ns)]
-    for k in range(N):
-        if not ok[k]:
-            continue
-        if ns:
-            ctl.set_x(X[:, k])
-        rc, u, d = ctl.output(M[:, k], R[:, k])
-        if rc != 0:
-            ok[k] = False
-            continue
-        out[0][:, k], out[1][:, k] = u, d
-        if ctl.update(M[:, k], R[:, k], UA[:, k]) != 0:
-            ok[k] = False
-            continue
-        out[2][:, k] = ctl.x
-        if ns:
-            ctl.set_x(X[:, k])
-        rc, u, d = ctl.step(M[:, k], R[:, k])
-        if rc != 0:
-            ok[k] = False
-            continue
-        out[3][:, k], out[4][:, k], out[5][:, k] = u, d, ctl.x
-    return (*out, ok)
-
-
 @pytest.mark.parametrize("case", ["maglev", "dc_motor_saturated", "two_link_arm_iol"])
 @pytest.mark.parametrize("precision", ["double", "float"])
 def test_batched_step_equivalence_is_the_per_sample_calls_bit_for_bit(tmp_path, case, precision):
@@ -153,7 +123,7 @@ def test_batched_step_equivalence_is_the_per_sample_calls_bit_for_bit(tmp_path, 
     a = _library(d, tmp_path, precision)
     b = load_controller(a.directory)              # the same library, its own state struct
     assert b.state is not a.state
-    per_sample = _per_sample(a, X, M, R, UA, ok)
+    per_sample = host._per_sample_step_outputs(a, X, M, R, UA, ok)
     batched = step_outputs(d, b, X, M, R, UA, ok)
     assert not per_sample[-1][5::97].any() and per_sample[-1].sum() > settings.samples // 2
     for want, got in zip(per_sample, batched):

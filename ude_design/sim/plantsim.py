@@ -57,9 +57,10 @@ class PlantModel:
     def advance(self, x, u, t: float, T: float, substeps: int) -> np.ndarray:
         """RK4 over ``[t, t+T]`` with ``u`` held.
 
-        Entry by entry on numpy scalars (``float64``: an overflow is ``inf``, as in an
-        array), in the order of the vector formula ``x + h/6 (k1 + 2 k2 + 2 k3 + k4)``:
-        the same roundings as on arrays, without an array per stage."""
+        Entry by entry, in the order of the vector formula ``x + h/6 (k1 + 2 k2 + 2 k3 +
+        k4)``: the same roundings as on arrays, without an array per stage. The states
+        and inputs stay numpy scalars (``float64``), so that a power in the right-hand
+        side overflows to ``inf`` as on an array, not into an ``OverflowError``."""
         h = T / substeps
         h2, h6 = 0.5 * h, h / 6.0
         x = [np.float64(v) for v in x]
@@ -67,9 +68,9 @@ class PlantModel:
         f = self._rhs
         for k in range(substeps):
             tk = t + k * h
-            k1 = [np.float64(v) for v in f(*x, *u, tk)]
-            k2 = [np.float64(v) for v in f(*[a + h2 * b for a, b in zip(x, k1)], *u, tk + h2)]
-            k3 = [np.float64(v) for v in f(*[a + h2 * b for a, b in zip(x, k2)], *u, tk + h2)]
-            k4 = [np.float64(v) for v in f(*[a + h * b for a, b in zip(x, k3)], *u, tk + h)]
+            k1 = f(*x, *u, tk)
+            k2 = f(*[a + h2 * b for a, b in zip(x, k1)], *u, tk + h2)
+            k3 = f(*[a + h2 * b for a, b in zip(x, k2)], *u, tk + h2)
+            k4 = f(*[a + h * b for a, b in zip(x, k3)], *u, tk + h)
             x = [a + h6 * (b1 + 2 * b2 + 2 * b3 + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4)]
         return np.array(x, float)

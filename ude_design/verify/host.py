@@ -1,6 +1,6 @@
 """Verification of a generated library against the symbolic design.
 
-1. Step equivalence: the compiled C (host gcc, ctypes) against
+1. Step equivalence: the compiled C (host gcc) against
    :class:`~ude_design.codegen.reference.ReferenceController` (lambdify, independent of
    CasADi) on random states and inputs. Per output entry ``j`` (every entry of
    ``u``, ``d_hat`` and the next state, from ``output``, ``update`` and ``step``)
@@ -12,7 +12,7 @@
    Bounds: 1e-12 (double), 1e-5 (float; the inputs are rounded to float first).
 2. Closed loop (software in the loop): the C controller driving the true plant,
    RK4 with the control held, against the same loop with the reference
-   controller. Bound on ``max |u_C - u_ref|``: ``max(rho max|u|, 1000 eps max|d_hat| / sigma)``
+   controller on the plant in Python. Bound on ``max |u_C - u_ref|``: ``max(rho max|u|, 1000 eps max|d_hat| / sigma)``
    with ``rho`` = 1e-9 (double), 1e-3 (float), ``eps`` the precision's unit
    roundoff and ``sigma`` the control authority (the floor of
    :func:`~ude_design.verify.pil.pil_bounds`). Run only when the design's sampled
@@ -32,6 +32,11 @@
    feedback corrects what rounding adds, as it does on the board. The PIL run then
    checks that the board computes what this host float library computes on the
    same samples. :func:`float_adequacy` is this check as a yes/no with a reason.
+
+The C side of items 1 and 2 runs batched (:mod:`ude_design.verify.batch`): step
+equivalence in one call, the closed loop with the plant integrated in C in one
+call; the reference side stays in Python, and its closed-loop run is kept for the
+next library of the same design (the double and the float one share it).
 
 The ``[verify]`` table of a plant file sets the sampling box. Each half-width,
 when not given, follows the plant's scales (:func:`sampling_ranges`:
@@ -659,13 +664,46 @@ def _reference_run(design, plant, ref, x0, r, N, substeps, bumpless):
 def _python_closed_loop_runs(design, ctl, plant, ref, x0, r, N, substeps, start="cold"):
     """:func:`_closed_loop_runs` as it was before the batched harness: the C stepped
     through ctypes sample by sample on the plant in Python. The reference of
-    ``tests/test_verify_batch.py``, which compares the two paths."""
+    ``tests/test_verify_batch.py``, which compares the two paths, and of
+    ``benchmarks/verify_host.py``."""
     bumpless = start == "bumpless" and bool(ctl.manifest.get("init_bumpless"))
     plant = PlantModel(design, plant) if isinstance(plant, str) else plant
     ref = ref or ReferenceController(design)
     c, _ = _python_run(design, plant, ctl, x0, r, N, substeps, bumpless)
     rr, diverged = _python_run(design, plant, ref, x0, r, N, substeps, bumpless)
     return [c, rr], diverged
+
+
+def _per_sample_step_outputs(ctl, X, M, R, UA, ok):
+    """:func:`ude_design.verify.batch.step_outputs` as it was before the batched harness:
+    one ctypes call per function and sample, on ``ctl``'s state struct (the reference
+    of ``tests/test_verify_batch.py`` and ``benchmarks/verify_host.py``)."""
+    N = len(ok)
+    ok = np.array(ok, bool)
+    nu, ny, ns = ctl.nu, ctl.ny, ctl.nstate
+    out = [np.zeros((k, N)) for k in (nu, ny, ns, nu, ny, ns)]
+    for k in range(N):
+        if not ok[k]:
+            continue
+        if ns:
+            ctl.set_x(X[:, k])
+        rc, u, d = ctl.output(M[:, k], R[:, k])
+        if rc != 0:
+            ok[k] = False
+            continue
+        out[0][:, k], out[1][:, k] = u, d
+        if ctl.update(M[:, k], R[:, k], UA[:, k]) != 0:
+            ok[k] = False
+            continue
+        out[2][:, k] = ctl.x
+        if ns:
+            ctl.set_x(X[:, k])
+        rc, u, d = ctl.step(M[:, k], R[:, k])
+        if rc != 0:
+            ok[k] = False
+            continue
+        out[3][:, k], out[4][:, k], out[5][:, k] = u, d, ctl.x
+    return (*out, ok)
 
 
 def _python_run(design, plant, controller, x0, r, N, substeps, bumpless):

@@ -237,3 +237,26 @@ def test_a_diverging_c_run_stops_where_the_python_path_stops(tmp_path):
     end_new = int(np.max(np.nonzero(np.any(new[0][0] != 0, axis=1))[0])) + 1
     end_old = int(np.max(np.nonzero(np.any(old[0][0] != 0, axis=1))[0])) + 1
     assert end_new == end_old < 3000
+
+
+def test_the_reference_run_is_made_once_for_both_libraries(tmp_path, monkeypatch):
+    """The reference controller's closed loop does not depend on the library: the float
+    library's check takes the double one's run (same design object, plant, start and
+    length); another initial state is another run."""
+    pf, d, x0 = _design(tmp_path, "pendulum")
+    calls = []
+    python_run = host._python_run
+
+    def counted(design, plant, controller, *args):
+        calls.append(type(controller).__name__)
+        return python_run(design, plant, controller, *args)
+    monkeypatch.setattr(host, "_python_run", counted)
+    settings = dataclasses.replace(host.VerifySettings.from_table({"closed_loop_samples": 400},
+                                                                  d.plant), initial_state=tuple(x0))
+    first = [host.closed_loop(d, _library(d, tmp_path, p), settings) for p in ("double", "float")]
+    assert calls == ["ReferenceController"]
+    assert all(r.ran and r.passed for r in first)
+    other = dataclasses.replace(settings, initial_state=tuple(x0 * 0.5 + 0.5 * np.array(
+        [float(v) for v in d.plant.operating_point])))
+    host.closed_loop(d, _library(d, tmp_path, "double"), other)
+    assert calls == ["ReferenceController"] * 2

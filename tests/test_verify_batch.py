@@ -152,7 +152,7 @@ def _compare_runs(d, ctl, x0, N, start, plant="true"):
 # controller maps a measurement difference into u and d_hat with its high-frequency
 # gain (an observer at 10-50 x the loop's bandwidth: L ~ 1e3..1e5 in these designs),
 # U_TOL: 1e-8 of the scale, ~1e4 x the state's bound. Measured: Y 6e-15, u and d_hat
-# 5e-13 relative (maglev), most runs bit-identical.
+# 5e-13 relative (maglev), the DC motor bit-identical.
 Y_TOL = 3e-12
 U_TOL = 1e-8
 
@@ -186,9 +186,11 @@ def test_closed_loop_in_c_agrees_with_the_python_plant_double(tmp_path, case, st
 def test_closed_loop_in_c_float_build_gives_the_same_verdict(tmp_path, case, monkeypatch):
     """A float library: a difference in the last bits of the double plant state can
     round a float measurement the other way, after which the two float loops differ
-    by float rounding (the 6e-8 of a float, times the controller's gain), as the float
-    loop differs from the double reference. So the paths agree within the closed-loop
-    check's own float bound, and give the same verdict."""
+    by float rounding (the 6e-8 of a float, times the controller's gain), as each
+    float loop differs from the double reference. So the two float runs are no further
+    apart than a float run is from the reference (the number the check reports), the
+    reported numbers agree within a factor 2 (two maxima of the same rounding noise),
+    and the verdict is the same."""
     pf, d, x0 = _design(tmp_path, case)
     ctl = _library(d, tmp_path, "float")
     settings = dataclasses.replace(host.VerifySettings.from_table({"closed_loop_samples": 1500},
@@ -199,10 +201,9 @@ def test_closed_loop_in_c_float_build_gives_the_same_verdict(tmp_path, case, mon
     assert new.ran and old.ran and not new.diverged and not old.diverged
     assert new.passed == old.passed is True
     assert new.bound_abs == old.bound_abs                     # from the reference run alone
-    assert abs(new.max_abs_u_diff - old.max_abs_u_diff) <= new.bound_abs
-    N = 1500
-    a, b, _, _ = _compare_runs(d, ctl, x0, N, settings.start)
-    assert np.max(np.abs(a[0][0] - b[0][0])) <= new.bound_abs
+    assert 0.5 <= new.max_abs_u_diff / old.max_abs_u_diff <= 2.0
+    a, b, _, _ = _compare_runs(d, ctl, x0, 1500, settings.start)
+    assert np.max(np.abs(a[0][0] - b[0][0])) <= max(new.max_abs_u_diff, old.max_abs_u_diff)
 
 
 def test_closed_loop_verdict_is_the_same_on_both_paths_double(tmp_path, monkeypatch):

@@ -43,7 +43,8 @@ _KEEP = 8
 
 @dataclass(frozen=True)
 class _Files:
-    """The files of a library folder, as :func:`~ude_design.sim.robustness.harness.build_harness` reads them."""
+    """The files of a library folder, as
+    :func:`~ude_design.sim.robustness.harness.build_harness` reads them."""
 
     source: str
     header: str

@@ -12,9 +12,10 @@
    Bounds: 1e-12 (double), 1e-5 (float; the inputs are rounded to float first).
 2. Closed loop (software in the loop): the C controller driving the true plant,
    RK4 with the control held, against the same loop with the reference
-   controller on the plant in Python. Bound on ``max |u_C - u_ref|``: ``max(rho max|u|, 1000 eps max|d_hat| / sigma)``
-   with ``rho`` = 1e-9 (double), 1e-3 (float), ``eps`` the precision's unit
-   roundoff and ``sigma`` the control authority (the floor of
+   controller on the plant in Python. Bound on ``max |u_C - u_ref|``:
+   ``max(rho max|u|, 1000 eps max|d_hat| / sigma)`` with ``rho`` = 1e-9 (double),
+   1e-3 (float), ``eps`` the precision's unit roundoff and ``sigma`` the control
+   authority (the floor of
    :func:`~ude_design.verify.pil.pil_bounds`). Run only when the design's sampled
    loop is stable.
 3. Float replay (float libraries only), the check that float is enough: the

@@ -269,6 +269,42 @@ def test_the_simulation_applies_the_u_of_the_sample_before(tmp_path):
     assert res.u[0, 0] == 0.0 and res.u[1, 0] != 0.0
 
 
+@needs_cc
+def test_host_verification_closes_the_loop_with_the_delay(tmp_path):
+    """verify's closed loop (the C in the batched harness, the reference controller on
+    the Python plant) with the delay: both are the recursion of the C library and the
+    exact ZOH plant that gets the u of the sample before, as the simulation above."""
+    from ude_design.verify.host import _closed_loop_runs
+    T = 0.005
+    plant = ex.double_integrator()
+    d = _design(plant, known_linear="none", structure="observer_iol_eso", sample_time=T,
+                discretization="exact", outer={"poles": [-10.0, -10.0]},
+                observer={"bandwidth": 100.0}, computation_delay=1)
+    lib = tmp_path / "lib"
+    write_library(generate_library(d, "double"), lib)
+    ctl = load_controller(lib)
+    N, x0 = 100, np.array([0.1, 0.0])
+    (c_run, ref_run), diverged = _closed_loop_runs(d, ctl, "nominal", None, x0, np.zeros(3), N,
+                                                   4, "cold")
+    assert not diverged
+    Phi = np.array([[1.0, T], [0.0, 1.0]])
+    Gam = np.array([0.75 * T * T / 2, 0.75 * T])
+    x, held, ys, us = x0.copy(), 0.0, [], []
+    probe = load_controller(lib)
+    assert probe.init([x[0]]) == 0
+    for _ in range(N):
+        ys.append(x[0])
+        rc, u, _ = probe.output([x[0]], np.zeros(3))
+        assert rc == 0 and probe.update([x[0]], np.zeros(3), u) == 0
+        us.append(float(u[0]))                  # the u computed at k (applied at k + 1)
+        x = Phi @ x + Gam * held
+        held = float(u[0])
+    ys, us = np.array(ys), np.array(us)
+    for U, Y, _D in (c_run, ref_run):
+        assert np.max(np.abs(Y[:, 0] - ys)) <= 1e-9 * np.max(np.abs(ys))
+        assert np.max(np.abs(U[:, 0] - us)) <= 1e-8 * np.max(np.abs(us))
+
+
 def test_bad_values_are_refused():
     for bad in (2, -1, True, 0.5, "1"):
         with pytest.raises(DesignError, match=r"computation_delay must be 0 or 1"):

@@ -17,8 +17,8 @@ and the plant printed by :mod:`ude_design.codegen.cemit`, compiled with ``-O3
   classical RK4 with ``substeps`` steps and the control held, the library stepped
   every sample, the whole run in one call (``ude_batch`` with one sample, no noise,
   no delay); ``u``, ``y``, ``d_hat`` and the plant's state come back per step.
-  The plant receives the controller's ``u`` of the same sample; a computation delay
-  is the harness's per-sample ``delay`` (``T`` for one sample).
+  The plant receives the controller's ``u`` of the same sample, or, with the design's
+  ``computation_delay``, that of the sample before (the harness's ``delay`` of ``T``).
 
 The plant reaches C as CasADi graphs of its expressions (numbers and operations,
 no text of the plant file); the library's name is an identifier (``[a-z][a-z0-9_]*``).
@@ -167,7 +167,9 @@ def loop_run(design, ctl, which: str, x0, r, N: int, substeps: int, start: str) 
                         x0=np.asarray(x0, float), ref=np.tile(np.asarray(r, float), (int(N), 1)),
                         after=np.zeros(int(N), np.uint8), u0=u0, ref_scale=0.0)
     nm = h.meta["nmeas"]
-    res = h.run(sa, sp_plant.default_p()[None, :], np.zeros(1), np.zeros((1, nm)),
+    # the design's computation delay, in seconds, as the harness delays u
+    delay = np.array([int(getattr(design, "computation_delay", 0) or 0) * float(design.sample_time)])
+    res = h.run(sa, sp_plant.default_p()[None, :], delay, np.zeros((1, nm)),
                 np.zeros((1, nm)), np.zeros(1, np.int64), 0, trajectories=True, blowup=math.inf)
     if res["init_failed"][0]:
         raise VerificationError("the C library refused the initial measurement")

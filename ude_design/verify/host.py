@@ -720,6 +720,10 @@ def _python_run(design, plant, controller, x0, r, N, substeps, bumpless):
     u0 = np.array([float(v) for v in design.plant.operating_input], float)
     x = np.array(x0, float)
     u_prev = u0.copy() if bumpless else np.zeros(design.plant.m)
+    # a computation delay of K samples: the plant gets, over sample k, the u of k - K
+    # (the start's input before the first); the measurement, that of the sample before
+    K = int(getattr(design, "computation_delay", 0) or 0)
+    held = [u_prev.copy()] * K
     meas = plant.measure(x, 0.0, u_prev)
     if not is_ref:
         rc = controller.init_bumpless(meas, u0) & ~32 if bumpless else controller.init(meas)
@@ -747,6 +751,9 @@ def _python_run(design, plant, controller, x0, r, N, substeps, bumpless):
         U[k] = u
         D[k] = np.asarray(d, float).reshape(-1)
         Y[k] = plant.outputs(x, t)
+        if K:
+            held.append(u)
+            u = held.pop(0)
         x = plant.advance(x, u, t, T, substeps)
         u_prev = u
     return (U, Y, D), diverged

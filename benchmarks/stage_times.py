@@ -24,6 +24,11 @@ from __future__ import annotations
 import argparse
 import json
 import os
+
+# the in-process measurements with BLAS on one thread, as the command line runs it
+# (ude_design/cli.py; benchmarks/blas_threads.py): before numpy is imported
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 import platform
 import subprocess
 import sys

@@ -143,6 +143,9 @@ def _facts(design, graph: ControllerGraph, precision: str) -> dict:
         "structure": design.structure,
         "realisation": design.realisation,
         "discretization": design.discretization,
+        # only where there is one (the paper's libraries keep their manifests)
+        **({"computation_delay": int(design.computation_delay)}
+           if getattr(design, "computation_delay", 0) else {}),
         "sample_time": design.sample_time,
         "relative_degree": lams,
         "outputs": [str(o) for o in plant.output_names],
@@ -344,6 +347,14 @@ def _header(design, graph, precision, f) -> str:
         f" *   outer gains m = {g['m']} (eq. 6)",
     ]
     lines += structures.of(design).header_lines(design, g)
+    if f.get("computation_delay") and design.discretization == "exact":
+        lines += [" *   computation delay of 1 sample: the u of output() is written at the next",
+                  " *   tick; pass that u to update() (the state holds it: the input over the",
+                  " *   next sample); write 0 at the first tick after init, u_applied after",
+                  " *   init_bumpless"]
+    elif f.get("computation_delay"):
+        lines += [" *   computation delay of 1 sample, analysed: this emulated controller does not",
+                  " *   compensate it; pass update() the u of output(), written at the next tick"]
     if f["saturation"]:
         lines.append(f" *   saturation of u: {f['saturation']} (applied inside output/step)")
     lines += [

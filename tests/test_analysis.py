@@ -704,17 +704,36 @@ def test_chain_plant_n4():
 
 
 @pytest.mark.timeout(300)
+@pytest.mark.timeout(60)
 def test_zero_set_solver_time_limit_is_kept(monkeypatch):
-    # a solver that never finishes (forked with the patch in place): the analysis
-    # gives up after SOLVE_TIME_LIMIT, says so, and does not wait for the solver
-    # (which would take an hour: the timeout catches that, not a clock in the test)
-    import time
-
+    # a solver that never finishes (forked with the patch in place) and spins, as a
+    # stuck sp.solve does: the analysis gives up once it has used SOLVE_TIME_LIMIT of
+    # CPU time, says so, and does not wait for the solver (which would spin forever).
+    # The hang guard (60 s) is below the wall-clock limit (120 s): a CPU limit that is
+    # not honoured fails here instead of passing on the wall-clock guard
     def endless(*args, **kwargs):
-        time.sleep(3600)
+        while True:
+            pass
 
     monkeypatch.setattr("ude_design.model.analysis.sp.solve", endless)
     monkeypatch.setattr("ude_design.model.analysis.SOLVE_TIME_LIMIT", 0.5)
+    with pytest.warns(UdeDesignWarning):
+        an = analyze(b_vanishing())
+    assert an.b_zero_set.solved is False
+    assert "not solved within 0.5 s" in an.b_zero_set.note
+
+
+def test_zero_set_solver_that_uses_no_cpu_is_stopped_by_the_wall_limit(monkeypatch):
+    # a solver that waits without using CPU time (it would never reach the CPU limit):
+    # the wall-clock guard _SOLVE_WALL_LIMIT stops it (lowered here from 120 s to 1 s)
+    import time
+
+    def sleeping(*args, **kwargs):
+        time.sleep(3600)
+
+    monkeypatch.setattr("ude_design.model.analysis.sp.solve", sleeping)
+    monkeypatch.setattr("ude_design.model.analysis.SOLVE_TIME_LIMIT", 0.5)
+    monkeypatch.setattr("ude_design.model.analysis._SOLVE_WALL_LIMIT", 1.0)
     with pytest.warns(UdeDesignWarning):
         an = analyze(b_vanishing())
     assert an.b_zero_set.solved is False

@@ -252,9 +252,13 @@ def test_resume_without_a_campaign_is_refused_and_writes_nothing(mc_file, tmp_pa
 
 
 @pytest.mark.slow
-def test_an_unreachable_scheduler_writes_nothing(mc_file, tmp_path, capsys):
+def test_an_unreachable_scheduler_writes_nothing(mc_file, tmp_path, capsys, monkeypatch):
     pytest.importorskip("distributed")
     import socket
+    import ude_design.sim.robustness.campaign as campaign_mod
+    # Dask retries a refused connection until its timeout: 1 s instead of the 10 s
+    # default is as much "nothing answers" (the default is documented, not tested here)
+    monkeypatch.setattr(campaign_mod, "CONNECT_TIMEOUT", 1.0)
     with socket.socket() as sk:                  # a port nothing listens on
         sk.bind(("127.0.0.1", 0))
         port = sk.getsockname()[1]

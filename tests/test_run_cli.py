@@ -1,5 +1,6 @@
 """``ude-design run`` and ``ude-design report`` end to end, as a user runs them
-(a subprocess of the installed command), with ``--duration 1.0``.
+(a subprocess of the installed command), with ``--duration 1.0``; the run's target
+timing is the one ``ude-design target --samples 1000`` prints.
 
 Expected design numbers are the paper's (section 7, with the 2 % settling-time
 criterion, docs/design.md): relative degree 2, m = (6.25, 4),
@@ -139,6 +140,38 @@ def test_run_report_md(run_out):
         assert section in md
     images = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
     assert images and all((out / img).is_file() for img in images)
+
+
+# ----------------------------------------------------------------------------- run = target
+TIMING_KEYS = ("core", "instructions_per_step", "instructions_output", "instructions_update",
+               "cycles_per_step_estimate", "clock_hz", "cpu_load_percent")
+
+
+@pytest.mark.slow
+@pytest.mark.arm
+def test_run_and_target_show_the_same_timing(run_out):
+    """``ude-design run`` shows the target timing that ``ude-design target`` prints.
+
+    Both replay the same 1000 wing-rock samples on mps2-an386 (``run --duration 1``
+    and ``target --samples 1000``: the simulation's first second), so the figures in
+    ``verification.json`` must equal the command's JSON, and the one-line text must
+    be in the printed summary and in ``report.md``."""
+    if find_toolchain() is None:
+        pytest.skip("arm-none-eabi-gcc, arm-none-eabi-size or qemu-system-arm missing")
+    run, out = run_out
+    assert run.returncode == 0, run.stderr[-2000:]
+    tgt = cli("target", "wing-rock", "--samples", "1000", "--json")
+    assert tgt.returncode == 0, tgt.stderr[-2000:]
+    mine = json.loads(tgt.stdout)
+    timing = json.loads((out / "verification.json").read_text())["target"]["timing"]
+    assert timing["board"] == mine["board"] == "mps2-an386"
+    assert timing["precision"] == mine["precision"] == "float"
+    for key in TIMING_KEYS:
+        assert timing[key] == mine[key], key
+    step = mine["instructions_per_step"]
+    line = (f"step {step['mean']:.0f} instructions mean, {step['max']} max (fault path included)")
+    assert line in run.stdout
+    assert line in (out / "report.md").read_text()
 
 
 # ----------------------------------------------------------------------------- report

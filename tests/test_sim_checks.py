@@ -12,13 +12,20 @@ import pytest
 from ude_design.errors import SimulationError
 
 
+#: The transient checks read the simulation alone; the host verification that ``run``
+#: also does is shortened (step equivalence and closed loop 1000 samples each, not
+#: 10000 and 5000: the documented shortening keys), which changes none of the checks.
+VERIFY_SHORT = "\n[verify]\nclosed_loop_samples = 1000\n"
+
+
 def _run(text, tmp_path, **kw):
     from ude_design.run import run_main
     path = tmp_path / "plant.toml"
-    path.write_text(text)
+    assert "[verify]" not in text
+    path.write_text(text + VERIFY_SHORT)
     out = tmp_path / "out"
     summary = run_main(str(path), out, progress=lambda *a: None, target=False,
-                       precision="double", **kw)
+                       precision="double", verify_samples=1000, **kw)
     return summary, json.loads((out / "summary.json").read_text())
 
 
@@ -309,7 +316,8 @@ def test_the_paper_plants_keep_their_run_verdicts(plant, verdict, tmp_path):
     """SRV02 passes; wing-rock WARNs on its linear checks alone (gain margin 5.76 dB, phase
     margin 20 deg, damping 0.159): no transient check adds a reason."""
     from ude_design.run import run_main
-    summary = run_main(plant, tmp_path / "o", progress=lambda *a: None, target=False)
+    summary = run_main(plant, tmp_path / "o", progress=lambda *a: None, target=False,
+                       verify_samples=1000)
     assert summary["verdict"] == verdict, summary["reasons"]
     assert not [r for r in summary["reasons"] if r.startswith("case ")]
     assert summary["simulation_checks"] and all(c["passed"] for c in summary["simulation_checks"])

@@ -385,7 +385,8 @@ def test_run_for_a_double_target_is_judged_on_double_alone(tmp_path):
                               timeout=600, stdin=subprocess.DEVNULL)
         return proc, out, json.loads((out / "summary.json").read_text())
 
-    proc, out, both = run()
+    # the refusal is the host's float check: this run needs no board (--no-target)
+    proc, out, both = run("--no-target")
     assert proc.returncode == 1 and both["verdict"] == "FAIL"
     assert any(r.startswith("float is not enough") and "--precision double" in r for r in both["reasons"])
     assert sorted(p.name for p in (out / "c").iterdir()) == ["double", "float"]

@@ -84,25 +84,38 @@ RUN = ["--no-target", "--duration", "0.05", "--precision", "float"]
 
 
 @pytest.fixture(scope="module")
-def run_folder(tmp_path_factory):
+def run_plant(tmp_path_factory):
+    """examples/integrator.toml with a shorter closed-loop verification (1000 samples,
+    [verify].closed_loop_samples): what run writes is the question here, not the check."""
+    p = tmp_path_factory.mktemp("plant") / "integrator.toml"
+    text = Path(INTEGRATOR).read_text()
+    assert "[verify]" not in text
+    p.write_text(text + "\n[verify]\nclosed_loop_samples = 1000\n")
+    return str(p)
+
+
+@pytest.fixture(scope="module")
+def run_folder(tmp_path_factory, run_plant):
     out = tmp_path_factory.mktemp("run") / "r"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        assert main(["run", INTEGRATOR, "-o", str(out), *RUN]) in (0, 1)
+        assert main(["run", run_plant, "-o", str(out), *RUN]) in (0, 1)
     return out
 
 
-def test_run_keeps_main_c_beside_the_library(run_folder, tmp_path, capsys):
+@pytest.mark.slow
+def test_run_keeps_main_c_beside_the_library(run_folder, run_plant, tmp_path, capsys):
     r = _copy(run_folder, tmp_path, "r")
     assert (r / "c" / "float" / "integrator.h").is_file()
-    _refused_then_forced(capsys, ["run", INTEGRATOR, "-o", str(r), *RUN], r,
+    _refused_then_forced(capsys, ["run", run_plant, "-o", str(r), *RUN], r,
                          {"c/float/main.c": TEXT})
     assert (r / "c" / "float" / "integrator.c").is_file() and (r / "report.md").is_file()
 
 
-def test_run_keeps_a_picture(run_folder, tmp_path, capsys):
+@pytest.mark.slow
+def test_run_keeps_a_picture(run_folder, run_plant, tmp_path, capsys):
     r = _copy(run_folder, tmp_path, "r")
-    _refused_then_forced(capsys, ["run", INTEGRATOR, "-o", str(r), *RUN], r,
+    _refused_then_forced(capsys, ["run", run_plant, "-o", str(r), *RUN], r,
                          {"whiteboard.png": PNG}, force=False)
 
 
@@ -116,6 +129,7 @@ def target_folder(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.arm
 @pytest.mark.skipif(cross.find_toolchain() is None,
                     reason="cross tools missing; install with: " + cross.install_hint())
@@ -127,6 +141,7 @@ def test_target_keeps_main_c_and_size_reports(target_folder, tmp_path, capsys):
                           "size/lib/notes.md": b"# mine\n"})
 
 
+@pytest.mark.slow
 @pytest.mark.arm
 @pytest.mark.skipif(cross.find_toolchain() is None,
                     reason="cross tools missing; install with: " + cross.install_hint())
@@ -156,6 +171,7 @@ def compare_folder(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_compare_keeps_a_photo(compare_folder, tmp_path, capsys):
     c = _copy(compare_folder, tmp_path, "c")
     _refused_then_forced(capsys, ["compare", INTEGRATOR, "-o", str(c), "--structures",
@@ -170,6 +186,7 @@ def report_folder(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_report_keeps_a_photo(report_folder, tmp_path, capsys):
     rep = _copy(report_folder, tmp_path, "rep")
     _refused_then_forced(capsys, ["report", INTEGRATOR, "-o", str(rep), "--duration", "0.05"],
@@ -186,6 +203,7 @@ b = { min = 1.0, max = 3.0 }
 """
 
 
+@pytest.mark.slow
 def test_robustness_keeps_notes_in_its_checkpoint_folder(tmp_path, capsys):
     plant = rp.write(tmp_path, rp.DOUBLE_INTEGRATOR.replace("duration = 2.0", "duration = 0.2")
                      .replace("transient = 1.0", "transient = 0.1"), SMALL_MC)
@@ -220,6 +238,7 @@ def test_robustness_keeps_notes_in_its_checkpoint_folder(tmp_path, capsys):
 
 
 # --------------------------------------------------------------------- design --plot
+@pytest.mark.slow
 def test_design_plot_keeps_the_users_pictures(tmp_path, capsys):
     pics = tmp_path / "pics"
     pics.mkdir()

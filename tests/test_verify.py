@@ -163,11 +163,12 @@ def test_mutation_is_caught(loaded, tmp_path, build_dir, capsys,
     assert body["step"]["max_rel_err"] > 10 * STEP_BOUND[precision]
     if section == "step":
         assert body["step"]["worst"].startswith("step ")
-    # the API says the same
+    # the API's step check says the same, on the same samples (the file's [verify]
+    # settings and seed): the closed loop, which the command ran above, is not run again
     pf, design, stability = loaded(plant)
-    report = verify_library(design, load_controller(d, cache_dir=build_dir), settings_of(pf),
-                            stable=stability.stable["discrete"])
-    assert report.passed is False and not report.step.passed
+    step = step_equivalence(design, load_controller(d, cache_dir=build_dir), settings_of(pf))
+    assert not step.passed and step.samples == body["step"]["samples"]
+    assert step.max_rel_err == pytest.approx(body["step"]["max_rel_err"], rel=1e-9)
 
 
 @pytest.mark.slow

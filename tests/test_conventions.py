@@ -119,6 +119,7 @@ def test_analyze_quiet_prints_nothing_and_verbose_adds_stage_times_on_stderr():
     assert rc == 0 and json.loads(js)["relative_degree"] == [2]
 
 
+@pytest.mark.slow
 def test_design_quiet_is_the_linear_verdict_and_its_reasons():
     rc, full, _ = _main("design", "wing-rock")
     rc_q, quiet, err = _main("design", "wing-rock", "-q")
@@ -139,6 +140,7 @@ def test_generate_quiet_writes_the_library_and_prints_nothing(tmp_path):
     assert (tmp_path / "c" / "wing_rock.c").is_file()
 
 
+@pytest.mark.slow
 def test_verify_quiet_is_the_verdict_line():
     rc, out, err = _main("verify", "wing-rock", "--precision", "double", "--samples", "50", "-q")
     assert rc == 0 and err == ""

@@ -75,6 +75,7 @@ def test_every_verb_takes_strict():
         assert "--strict" in {s for a in p._actions for s in a.option_strings}, verb
 
 
+@pytest.mark.slow
 def test_design_exits_1_on_fail_and_strict_makes_warn_exit_1(capsys):
     # wing-rock's paper design is WARN (gain margin 5.8 dB); observer poles at -50 make the
     # implemented loop unstable (Routh: 100 * 2500 < b2 / tau), a FAIL

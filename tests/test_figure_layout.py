@@ -17,6 +17,7 @@ def _inside(fig):
         assert fb.y0 - 0.5 <= bb.y0 and bb.y1 <= fb.y1 + 0.5, (bb, fb)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("structure", ["iol", "observer_iol_udem"])
 def test_pole_map_legends_fit(builtin_design, structure):
     """The single-panel s-plane map of iol (its legend was 12 px beyond both sides) and

@@ -88,6 +88,7 @@ def test_tables_lists_and_headings_keep_their_structure(tmp_path):
     assert page.count("<tr>") == 3 and "<th>a</th><th>b</th>" in page and "<td>4</td>" in page
 
 
+@pytest.mark.slow
 def test_run_and_report_write_it_with_every_figure_embedded(verb_outputs):
     for verb in ("run", "report"):
         folder = verb_outputs["folder"] / verb

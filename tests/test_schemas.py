@@ -26,6 +26,7 @@ def outputs(verb_outputs):
     """``[(where, document)]``: what each verb prints with --json and every JSON file the
     verbs wrote (tests/conftest.py, ``verb_outputs``)."""
     return verb_outputs["documents"]
+@pytest.mark.slow
 def test_every_output_names_its_schema_and_validates(outputs):
     seen = set()
     for where, doc in outputs:
@@ -41,6 +42,7 @@ def test_every_output_names_its_schema_and_validates(outputs):
     assert seen == set(SCHEMAS) - {"target", "cache-record", "benchmark", "tune"}, seen
 
 
+@pytest.mark.slow
 def test_complex_numbers_are_pairs_in_every_output(outputs):
     """Under the keys that hold eigenvalues, poles and zeros, every leaf is [re, im]
     (summary.json held them as strings, the manifest's filter poles as bare reals)."""
@@ -102,6 +104,7 @@ def test_the_schema_folder_and_the_registry_agree():
         assert f"`{name}`" in readme, name
 
 
+@pytest.mark.slow
 def test_the_schemas_are_valid_json_schema_where_jsonschema_is_installed(outputs):
     """A second validator, when installed (it is not a dependency): the schemas are valid
     draft 2020-12 schemas and it agrees with tests/schema_check.py on every output."""

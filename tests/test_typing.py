@@ -70,6 +70,7 @@ def test_the_exported_names_are_covered():
             assert name in covered | pending, name
 
 
+@pytest.mark.slow
 def test_mypy_checks_the_public_modules(tmp_path):
     pytest.importorskip("mypy")
     files = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["mypy"]["files"]

@@ -86,9 +86,12 @@ def cli(*args, cwd=None, timeout=600):
 
 @pytest.fixture(scope="module")
 def files(tmp_path_factory):
+    # the tank's run verifies its C on the host, which these tests do not look at:
+    # 1000 closed-loop samples instead of 5000 ([verify].closed_loop_samples)
+    assert "[verify]" not in TANK
     d = tmp_path_factory.mktemp("plants")
     (d / "cart.toml").write_text(CART)
-    (d / "tank.toml").write_text(TANK)
+    (d / "tank.toml").write_text(TANK + "\n[verify]\nclosed_loop_samples = 1000\n")
     return d
 
 

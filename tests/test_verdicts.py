@@ -453,8 +453,12 @@ def test_checks_table_sets_the_thresholds(gain_db):
 
 # ------------------------------------------------------------------ the run's verdict
 def _run(plant, tmp_path, **kw):
+    # the verdicts here come from the linear sets and the simulation; the host
+    # verification is shortened to 1000 step-equivalence samples (run_main's
+    # verify_samples, as --samples does for the verify verb)
     from ude_design.run import run_main
     out = tmp_path / "out"
+    kw.setdefault("verify_samples", 1000)
     summary = run_main(str(plant), out, progress=lambda *a: None, target=False, **kw)
     return summary, out
 

@@ -96,7 +96,8 @@ def test_run_on_the_dc_motor(tmp_path, capsys, structure, extra):
 ])
 @pytest.mark.slow
 def test_target_pil(capsys, structure, extra):
-    rc = main(["target", "wing-rock", "--structure", structure, *extra, "--samples", "2000", "--json"])
+    # 1000 samples: the least the PIL replay accepts (verify/pil.py, MIN_SAMPLES)
+    rc = main(["target", "wing-rock", "--structure", structure, *extra, "--samples", "1000", "--json"])
     body = json.loads(capsys.readouterr().out)
     assert rc == 0 and body["passed"]
     assert body["text_bytes"] > 0

@@ -293,7 +293,10 @@ def test_progress_off_a_terminal_is_plain_lines_at_each_tenth():
     bar.close()
     lines = stream.getvalue().splitlines()
     assert "\r" not in stream.getvalue()
-    assert [ln.split(" (")[0] for ln in lines] == [f"samples {20 * j}/200" for j in range(11)]
+    assert [ln.split(" (")[0] for ln in lines] == [f"samples {20 * j}/200" for j in range(1, 11)]
+    resumed = io.StringIO()                      # a resumed run says where it starts
+    Progress(200, "samples", stream=resumed).begin(50)
+    assert resumed.getvalue().split(" (")[0] == "samples 50/200"
     quiet = io.StringIO()
     Progress(10, enabled=False, stream=quiet).update(10)
     assert quiet.getvalue() == ""

@@ -19,7 +19,8 @@ class Progress:
     Silent unless ``enabled`` (the caller decides: no ``--json``, no ``-q``). On a
     terminal it redraws at most ten times a second; off one (a log, a pipe) it writes a
     plain line ``label done/total (pct %), rate/s`` at each tenth of the total and at the
-    end, without carriage returns.
+    end, without carriage returns; nothing at 0 (a run refused at its first point leaves
+    its one error line alone), the count already done when a run resumes.
     """
 
     def __init__(self, total: int, label: str = "samples", *, enabled: bool = True,
@@ -31,7 +32,7 @@ class Progress:
         self.width = width
         isatty = getattr(self.stream, "isatty", None)
         self.tty = bool(isatty()) if callable(isatty) else False
-        self._tenth = -1
+        self._tenth = 0
         self.t0 = time.perf_counter()
         self.start = 0
         self._last = 0.0
@@ -69,7 +70,7 @@ class Progress:
             return
         if not self.tty:
             tenth = int(10 * self.done / self.total)
-            if tenth > self._tenth:
+            if tenth > self._tenth or (force and self.done > 0):
                 self._tenth = tenth
                 self.stream.write(self.plain() + "\n")
                 self.stream.flush()

@@ -1,12 +1,11 @@
-"""report.html: report.md as one self-contained page; plant text is shown as text."""
+"""report.html: report.md as one self-contained page; plant text is shown as text (the pages
+the verbs write are tested in tests/test_schemas.py, beside the other verb outputs)."""
 
 import base64
-import re
 from html.parser import HTMLParser
 
 import pytest
 
-from conftest import VERB_PLANT_DESCRIPTION
 from test_security import HOSTILE
 from ude_design.report.html import report_html
 
@@ -86,24 +85,3 @@ def test_tables_lists_and_headings_keep_their_structure(tmp_path):
     assert "<p>Some <strong>bold</strong> and <code>code</code>.</p>" in page
     assert "<li>one continued</li>" in page and "<li>two</li>" in page
     assert page.count("<tr>") == 3 and "<th>a</th><th>b</th>" in page and "<td>4</td>" in page
-
-
-@pytest.mark.slow
-def test_run_and_report_write_it_with_every_figure_embedded(verb_outputs):
-    for verb in ("run", "report"):
-        folder = verb_outputs["folder"] / verb
-        page = (folder / "report.html").read_text(encoding="utf-8")
-        p = parse(page)
-        assert set(p.tags) <= TAGS and p.attrs <= ATTRS and "<script" not in page
-        figures = sorted(f.name for f in folder.glob("*.png"))
-        assert figures
-        assert sorted(p.srcs) == sorted(
-            "data:image/png;base64," + base64.b64encode((folder / f).read_bytes()).decode()
-            for f in figures)
-        assert not re.search(r"(src|href)=\"(?!data:)", page)      # nothing fetched
-        # the verb owns it: listed in the folder's manifest
-        import json
-        assert "report.html" in json.loads((folder / ".ude-design-files.json").read_text())["files"]
-    # run's report quotes the plant's description: as text
-    assert VERB_PLANT_DESCRIPTION in "".join(
-        parse((verb_outputs["folder"] / "run" / "report.html").read_text()).text)

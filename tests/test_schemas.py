@@ -155,3 +155,31 @@ def test_document_puts_the_schema_first_and_dumps_refuses_nan():
         dumps("metrics", {"cases": [float("nan")]})
     with pytest.raises(KeyError):
         schema_id("no-such-document")
+
+
+@pytest.mark.slow
+def test_run_and_report_write_report_html_with_every_figure_embedded(verb_outputs):
+    """report.html (tests/test_report_html.py) of the verbs' own runs: here, beside the
+    other tests of ``verb_outputs``, so one test process runs the verbs once."""
+    import base64
+    import re
+
+    from conftest import VERB_PLANT_DESCRIPTION
+    from test_report_html import ATTRS, TAGS, parse
+    for verb in ("run", "report"):
+        folder = verb_outputs["folder"] / verb
+        page = (folder / "report.html").read_text(encoding="utf-8")
+        p = parse(page)
+        assert set(p.tags) <= TAGS and p.attrs <= ATTRS and "<script" not in page
+        figures = sorted(f.name for f in folder.glob("*.png"))
+        assert figures
+        assert sorted(p.srcs) == sorted(
+            "data:image/png;base64," + base64.b64encode((folder / f).read_bytes()).decode()
+            for f in figures)
+        assert not re.search(r"(src|href)=\"(?!data:)", page)      # nothing fetched
+        # the verb owns it: listed in the folder's manifest
+        assert "report.html" in json.loads((folder / ".ude-design-files.json").read_text())["files"]
+    # run's report quotes the plant's description: as text
+    assert VERB_PLANT_DESCRIPTION in "".join(
+        parse((verb_outputs["folder"] / "run" / "report.html").read_text()).text)
+

@@ -18,8 +18,9 @@ installed) -> simulate the plant file's ``[simulation]`` -> report. ``DIR``
 
 Each stage prints a line when it starts (what it times) and one with its time when
 it ends (:class:`_Stages`); a stage above :data:`SLOW_STAGE` seconds also names the
-samples it ran and the key that shortens it. The figures are a stage of their own.
-The times are in ``summary.json``'s ``timings`` (seconds, wall clock).
+samples it ran and the key that shortens it. The figures are a stage of their own;
+the design figures are drawn alongside, in a forked child, from the stability stage on
+(:mod:`ude_design.report.alongside`), and collected there. The times are in ``summary.json``'s ``timings`` (seconds, wall clock).
 
 One verdict per run (:mod:`ude_design.verdict`); ``ude-design run`` exits 1 on FAIL.
 With both precisions (the default) the verdict also judges whether float is enough
@@ -50,6 +51,7 @@ from .model.plantfile import load_plant_file
 from .jsonout import document, dumps
 from .outdir import check_output_target, output_folder
 from .report.cases import CaseOutcome, _output_units, eigen_table, metrics_table
+from .report.alongside import Alongside
 from .report.design_figures import design_figures
 from .report.html import write_report_html
 from .sim.scenario import scenario_from_table, with_duration
@@ -135,10 +137,18 @@ def run_main(plant: str, out_dir=None, *, progress=print, duration: float | None
 
 def _run_stages(pf, d, st, scenario, settings, out, final, target, progress, stage, timings,
                 t_start, precisions=("double", "float"), clock_hz=None) -> dict:
+    (out / "design.json").write_text(dumps("design", design_dict(d, st)))
+    # the design figures need only d and st: drawn in a child process while the C is
+    # generated and verified (ude_design.report.alongside), collected in the figures stage
+    with Alongside(design_figures, d, st, out, stem=pf.plant.name) as design_figs_job:
+        return _run_rest(pf, d, st, scenario, settings, out, final, target, progress, stage,
+                         timings, t_start, precisions, clock_hz, design_figs_job)
+
+
+def _run_rest(pf, d, st, scenario, settings, out, final, target, progress, stage, timings,
+              t_start, precisions, clock_hz, design_figs_job) -> dict:
     name = pf.plant.name
     an = d.analysis
-    (out / "design.json").write_text(dumps("design", design_dict(d, st)))
-
     tu = pf.plant.time_unit
     T = d.sample_time
     with stage("generate", f"generate the C ({', '.join(precisions)})"):
@@ -188,9 +198,10 @@ def _run_stages(pf, d, st, scenario, settings, out, final, target, progress, sta
         info["samples"] = f"{n_sim} samples"
         info["shorten"] = "[simulation].duration or --duration"
     fig = out / f"{name}_main.png"
-    with stage("figures", "draw the figures (the case, the pole maps, the loop at each input)"):
+    with stage("figures", "draw the case figure; collect the pole maps and the loop at each "
+               "input, drawn alongside since the stability stage"):
         case_figure(d, res, fig, f"{name}: {scenario.title} ({d.structure})")
-        design_figs = design_figures(d, st, out, stem=name)
+        design_figs = design_figs_job.result()
     (out / "metrics.json").write_text(dumps("metrics", {"cases": [met]}))
 
     verification = {

@@ -43,14 +43,17 @@ import math
 import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import control
 import numpy as np
 from scipy.optimize import minimize_scalar
 
 from ..design.stability import UNSTABLE_MARGINS, discrete_loop_at_input, loop_at_input
 from .figures import with_unit
 from .style import figure_style, new_figure, save_figure
+
+if TYPE_CHECKING:
+    import control
 
 __all__ = ["LoopMargins", "loop_margins", "loop_transfer", "draw_loop", "loop_figures",
            "frequency_grid", "margin_lines", "loop_is_stable", "NYQUIST_VIEW"]
@@ -229,6 +232,7 @@ def loop_margins(L, name: str, w: np.ndarray) -> LoopMargins:
     if L.isdtime():
         gm, pm, wpc, wgc = _sampled_crossings(L, w)
     else:
+        import control      # python-control costs most of a second of import: only here
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             gm, pm, _, wpc, wgc, _ = control.stability_margins(L, returnall=True)
@@ -358,6 +362,7 @@ def draw_loop(design, stability, j: int):
         ax_ph = fig.add_subplot(gs[1, 0], sharex=ax_mag)
         ax_ny = fig.add_subplot(gs[0, 1])
         ax_s = fig.add_subplot(gs[1, 1])
+        import control      # python-control costs most of a second of import: only here
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             control.bode_plot(L, w, ax=np.array([[ax_mag], [ax_ph]]), dB=True, deg=True,

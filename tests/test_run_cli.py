@@ -16,6 +16,7 @@ import shutil
 import subprocess
 import sys
 import tomllib
+import warnings
 from pathlib import Path
 
 import pytest
@@ -274,6 +275,19 @@ def _one_error_line(proc):
     return lines[0]
 
 
+def _one_error_line_in_process(capsys, *argv):
+    """``main(argv)`` in this process (the command's own subprocess checks are above and
+    in tests/test_exit_codes.py): exit 2 and one ``error:`` line on stderr."""
+    from ude_design.cli import main
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        rc = main(list(argv))
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert rc == 2 and len(lines) == 1 and lines[0].startswith("error: "), (rc, err[-2000:])
+    return lines[0]
+
+
 @pytest.mark.slow
 def test_run_nonexistent_plant_file(tmp_path):
     line = _one_error_line(cli("run", "nonexistent.toml", "-o", str(tmp_path / "o"), cwd=tmp_path))
@@ -297,30 +311,27 @@ def test_run_bad_duration_in_process(tmp_path, capsys, value):
     assert not (tmp_path / "o").exists()
 
 
-@pytest.mark.slow
-def test_report_bad_duration(tmp_path):
-    line = _one_error_line(cli("report", "-o", str(tmp_path / "o"), "--duration", "-1"))
+def test_report_bad_duration(tmp_path, capsys):
+    line = _one_error_line_in_process(capsys, "report", "-o", str(tmp_path / "o"), "--duration", "-1")
     assert "--duration" in line
     assert not (tmp_path / "o").exists()
 
 
-@pytest.mark.slow
-def test_run_bad_simulation_table_is_one_line(tmp_path):
+def test_run_bad_simulation_table_is_one_line(tmp_path, capsys):
     text = (EXAMPLES / "srv02.toml").read_text().replace("transient = 1.0", "transient = 20.0")
     assert "transient = 20.0" in text
     f = tmp_path / "bad.toml"
     f.write_text(text)
-    line = _one_error_line(cli("run", str(f), "-o", str(tmp_path / "o"), "--no-target"))
-    assert "[simulation].transient" in line
+    line = _one_error_line_in_process(capsys, "run", str(f), "-o", str(tmp_path / "o"), "--no-target")
+    assert "[simulation].transient" in line and not (tmp_path / "o").exists()
 
 
-@pytest.mark.slow
-def test_run_bad_verify_table_is_one_line(tmp_path):
+def test_run_bad_verify_table_is_one_line(tmp_path, capsys):
     text = (EXAMPLES / "srv02.toml").read_text() + '\n[verify]\ninitial_state = { theta = "a lot" }\n'
     f = tmp_path / "bad.toml"
     f.write_text(text)
-    line = _one_error_line(cli("run", str(f), "-o", str(tmp_path / "o"), "--no-target"))
-    assert "[verify].initial_state.theta" in line
+    line = _one_error_line_in_process(capsys, "run", str(f), "-o", str(tmp_path / "o"), "--no-target")
+    assert "[verify].initial_state.theta" in line and not (tmp_path / "o").exists()
 
 
 @pytest.mark.slow

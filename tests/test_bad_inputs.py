@@ -834,6 +834,7 @@ def _run_cli(argv, cwd, timeout=180):
                           stdin=subprocess.DEVNULL)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("verb", ["analyze", "design"])
 def test_a_nonlinear_chain_of_relative_degree_50_is_refused_early(tmp_path, verb):
     """x_i' = x_(i+1) + 0.1 sin x_i, y = x_1, n = 50: the Lie tape grew for minutes

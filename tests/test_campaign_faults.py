@@ -34,6 +34,9 @@ from ude_design.cli import main
 from ude_design.sim.robustness import campaign as campaign_mod
 from ude_design.sim.robustness.campaign import run_campaign
 
+#: campaigns end to end, killed and resumed: the full suite runs them, `-m "not slow"` does not
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
 

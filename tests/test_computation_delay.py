@@ -99,7 +99,7 @@ def _delayed_loop(d, tmp_path) -> np.ndarray:
 
 
 @needs_cc
-@pytest.mark.parametrize("T", [0.001, 0.005])
+@pytest.mark.parametrize("T", [0.001, pytest.param(0.005, marks=pytest.mark.slow)])  # 5 ms: full suite
 @pytest.mark.parametrize("case", list(CASES))
 def test_exact_design_places_the_delay_pole_at_zero(tmp_path, case, T):
     plant, table = CASES[case]
@@ -161,7 +161,7 @@ def _reference_delayed_adrc(meas, T, b0=0.75, w_o=100.0, pole=-10.0):
 
 
 @needs_cc
-@pytest.mark.parametrize("T", [0.001, 0.005])
+@pytest.mark.parametrize("T", [0.001, pytest.param(0.005, marks=pytest.mark.slow)])  # 5 ms: full suite
 def test_delayed_current_eso_is_the_published_adrc_with_a_predictor(tmp_path, T):
     d = _design(ex.double_integrator(), known_linear="none", structure="observer_iol_eso",
                 sample_time=T, discretization="exact", outer={"poles": [-10.0, -10.0]},
@@ -325,6 +325,7 @@ def test_a_case_overrides_the_delay():
         DesignSpec().with_overrides(computation_delay=2)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(shutil.which("ude-design") is None, reason="ude-design not installed")
 def test_cli_refuses_a_bad_delay_in_one_line():
     ex_file = ex.EXAMPLES / "dc_motor.toml"

@@ -495,6 +495,7 @@ def test_slow_panel_holds_the_slow_group_and_arrows_stay_in_their_panel():
                         for a in anns if a.get_text() == "")
 
 
+@pytest.mark.slow
 def test_z_plane_of_an_exact_design_ends_where_it_cannot_be_redesigned(tmp_path):
     """The tank (exact, the default): its z-plane path redesigns the controller at each T
     up to the largest stable one, beyond a T at which the sampled pair loses a mode in
@@ -546,6 +547,7 @@ def _labels(fig):
     return {ln.get_label() for ax in fig.axes for ln in ax.get_lines()}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("discretization", ["euler", "exact"])
 def test_unstable_loop_figure_draws_no_margins(tmp_path, discretization):
     """The observer at -20 is too slow for this beam: as for Fig. 5 of the paper the
@@ -574,6 +576,7 @@ def test_unstable_loop_figure_draws_no_margins(tmp_path, discretization):
     assert "closed-loop unstable (UNSTABLE)" in text
 
 
+@pytest.mark.slow
 def test_stable_loop_of_the_same_beam_keeps_its_margins(tmp_path):
     """The same beam with the observer at -200: 400 * 40000 > (40000 + 400) / 0.01
     (b1 = 400, b2 = 40000 + a), Routh-Hurwitz holds and the margins are marked."""
@@ -585,6 +588,7 @@ def test_stable_loop_of_the_same_beam_keeps_its_margins(tmp_path):
     assert "margins are not defined" not in "\n".join(t.get_text() for t in fig.texts)
 
 
+@pytest.mark.slow
 def test_no_peak_of_s_at_the_band_edge(tmp_path):
     """iol_ude on a double integrator: |S| rises monotonically towards 1 (L strictly
     proper: |S(jw)| -> 1) and is largest at the top of the band, where it has no peak:

@@ -196,7 +196,7 @@ CASES = {
 
 
 @needs_cc
-@pytest.mark.parametrize("T", [0.001, 0.005])
+@pytest.mark.parametrize("T", [0.001, pytest.param(0.005, marks=pytest.mark.slow)])  # 5 ms: full suite
 @pytest.mark.parametrize("case", list(CASES))
 def test_the_sampled_loop_has_the_requested_poles(tmp_path, case, T):
     plant, table = CASES[case]
@@ -328,7 +328,7 @@ def library_controls(d, tmp_path, meas) -> np.ndarray:
 
 
 @needs_cc
-@pytest.mark.parametrize("T", [0.001, 0.005])
+@pytest.mark.parametrize("T", [0.001, pytest.param(0.005, marks=pytest.mark.slow)])  # 5 ms: full suite
 def test_current_eso_is_the_published_discrete_adrc(tmp_path, T):
     d = _design(double_integrator(), known_linear="none", structure="observer_iol_eso",
                 sample_time=T, discretization="exact", outer={"poles": [-10.0, -10.0]},
@@ -403,7 +403,7 @@ def test_command_line_options(capsys):
 
 
 @needs_cc
-@pytest.mark.parametrize("T", [0.001, 0.005])
+@pytest.mark.parametrize("T", [0.001, pytest.param(0.005, marks=pytest.mark.slow)])  # 5 ms: full suite
 def test_float_builds_pass_the_float_adequacy_check(T):
     """The float library of an exact design replays the PIL sequence within the bounds."""
     from ude_design.verify.host import float_adequacy

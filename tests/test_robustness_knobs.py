@@ -45,6 +45,7 @@ def campaign(tmp_path_factory):
     return path, json.loads((d / "o" / "robustness.json").read_text())
 
 
+@pytest.mark.slow
 def test_every_point_is_the_design_with_those_keys(campaign):
     path, out = campaign
     pf = load_plant_file(path)

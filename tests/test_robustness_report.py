@@ -141,6 +141,7 @@ def test_a_bad_table_value_is_refused_under_an_override(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
 def test_figures_follow_the_shared_style_and_log_maps_have_labelled_ticks(tmp_path):
     """6.5 in wide at 200 dpi (1300 px PNGs), the shared fonts; a log axis spanning
     less than a decade (b from 1 to 4) still has labelled major ticks, at 1, 2 and 4 or 5."""

@@ -177,6 +177,7 @@ def test_the_payload_of_the_report_compiles_to_nothing_it_carries(tmp_path, monk
     assert not (tmp_path / "owned").exists()
 
 
+@pytest.mark.slow
 def test_labels_of_figures_are_not_mathtext(tmp_path):
     from ude_design.design.stability import analyze_stability
     from ude_design.report.design_figures import design_figures

@@ -781,6 +781,7 @@ def _pend_up_loop(tmp_path):
     return d, st, (A, B, C, ctrl)
 
 
+@pytest.mark.slow
 def test_recommended_sample_time_with_a_repeated_pole(tmp_path):
     """Matched one by one, the split of the repeated estimator pole made 1e-5 s the
     recommendation against a largest stable 0.015 s; clustered, the recommendation

@@ -94,6 +94,7 @@ def _design_of(path, table):
     return design_of(replace(pf, design=table))
 
 
+@pytest.mark.slow
 def test_result_meets_the_constraints_by_the_stability_stage(spring):
     """The tuned design, designed again from its table and judged by analyze_stability (the
     loop linearisation of the stability stage) and loop_verdict, meets every default check on

@@ -38,7 +38,9 @@ from ude_design.verify.batch import step_outputs
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
-pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="host gcc missing")
+# slow: every test compiles a C harness and runs closed loops in it
+pytestmark = [pytest.mark.skipif(shutil.which("gcc") is None, reason="host gcc missing"),
+              pytest.mark.slow]
 
 EPS = np.finfo(float).eps
 

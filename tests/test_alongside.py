@@ -50,6 +50,19 @@ def test_without_fork_the_caller_runs_it(monkeypatch):
     assert (pid, value) == (os.getpid(), 7)
 
 
+def test_a_caller_with_other_threads_runs_it_itself():
+    import threading
+    stop = threading.Event()
+    other = threading.Thread(target=stop.wait)
+    other.start()
+    try:
+        pid, value = Alongside(_pid_and, 8).result()
+    finally:
+        stop.set()
+        other.join()
+    assert (pid, value) == (os.getpid(), 8)
+
+
 @forks
 def test_the_childs_error_is_raised_in_the_caller_with_its_type_and_message():
     with pytest.raises(DesignError, match=r"\[design\]\.observer for 'tank' is refused"):

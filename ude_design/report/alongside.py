@@ -6,8 +6,11 @@ host and on the emulated board: on two cores the figures then cost about nothing
 command's wall time. The child is a fork, so it shares the design without pickling it;
 what it returns (the files' paths) and any exception come back through a pipe, and
 :meth:`Alongside.result` re-raises that exception in the caller. Where ``fork`` is not
-a start method (Windows), or ``UDE_DESIGN_ALONGSIDE=0`` is set, the function runs in
-the caller, at :meth:`Alongside.result`: the same files, only later.
+a start method (Windows), where the caller runs other threads (a fork copies only the
+calling thread, and a lock another thread held stays held in the child: a notebook, a
+web server or a Dask worker calling :func:`ude_design.run.run_main`), or where
+``UDE_DESIGN_ALONGSIDE=0`` is set, the function runs in the caller, at
+:meth:`Alongside.result`: the same files, only later.
 
 The files the child writes are byte-identical to those the caller would write
 (tests/test_run_cli.py).
@@ -18,6 +21,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 import pickle
+import threading
 from typing import Any, Callable
 
 __all__ = ["Alongside"]
@@ -45,6 +49,7 @@ class Alongside:
         self._proc = None
         self._conn = None
         if os.environ.get("UDE_DESIGN_ALONGSIDE", "1") != "0" and \
+                threading.active_count() == 1 and \
                 "fork" in multiprocessing.get_all_start_methods():
             ctx = multiprocessing.get_context("fork")
             recv, send = ctx.Pipe(duplex=False)

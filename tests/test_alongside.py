@@ -13,12 +13,22 @@ from pathlib import Path
 import pytest
 
 from ude_design.errors import DesignError
+from ude_design.report import alongside
 from ude_design.report.alongside import Alongside
 from ude_design.report.design_figures import design_figures
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 forks = pytest.mark.skipif(not hasattr(os, "fork"), reason="no fork on this system")
+
+
+@pytest.fixture(autouse=True)
+def _as_if_single_threaded(request, monkeypatch):
+    """An earlier test in this process may have left threads behind (a Dask cluster's):
+    the tests of the forked child fork whatever they find; the test of the thread rule
+    starts its own thread and sets the rule back."""
+    if "threads" not in request.node.name:
+        monkeypatch.setattr(alongside, "_other_threads", lambda: False)
 
 
 def _pid_and(value):
@@ -55,6 +65,7 @@ def test_a_caller_with_other_threads_runs_it_itself():
     stop = threading.Event()
     other = threading.Thread(target=stop.wait)
     other.start()
+    assert alongside._other_threads()
     try:
         pid, value = Alongside(_pid_and, 8).result()
     finally:

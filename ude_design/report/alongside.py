@@ -27,6 +27,11 @@ from typing import Any, Callable
 __all__ = ["Alongside"]
 
 
+def _other_threads() -> bool:
+    """Whether threads other than the caller's run in this process."""
+    return threading.active_count() > 1
+
+
 def _child(conn, fn, args, kwargs) -> None:
     try:
         payload = ("ok", fn(*args, **kwargs))
@@ -49,7 +54,7 @@ class Alongside:
         self._proc = None
         self._conn = None
         if os.environ.get("UDE_DESIGN_ALONGSIDE", "1") != "0" and \
-                threading.active_count() == 1 and \
+                not _other_threads() and \
                 "fork" in multiprocessing.get_all_start_methods():
             ctx = multiprocessing.get_context("fork")
             recv, send = ctx.Pipe(duplex=False)

@@ -23,38 +23,15 @@ from ude_design.report.compare_figures import draw_compare
 from ude_design.sim.scenario import scenario_from_table, with_duration
 from ude_design.sim.simulate import simulate
 
+import test_figures as figure_tests
 from test_figure_layout import _inside
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None and shutil.which("cc") is None,
                                 reason="host C compiler missing")
 
-CART = """
-name = "cart"
-description = "A cart on a track (a double integrator in metres, driven by a force)"
-[plant]
-states  = ["x", "v"]
-inputs  = ["F"]
-outputs = ["x"]
-[plant.units]
-x = "m"
-v = "m/s"
-F = "N"
-[plant.dynamics]
-x = "v"
-v = "F/m"
-[plant.nominal]
-m = 2.0
-[design]
-structure = "observer_iol_udem"
-outer = { settling_time = 1.0, damping = 0.8 }
-observer = { poles = [-100.0, -100.0] }
-ude = { tau = 0.02, order = 1 }
-sample_time = 0.001
-[simulation]
-duration = 0.3
-initial_state = { x = 0.1 }
-reference = { x = "0" }
-"""
+#: tests/test_figures.py's cart with the observer structure
+CART = (figure_tests.CART.replace('"STRUCTURE"', '"observer_iol_udem"')
+        .replace("EXTRA", 'observer = { poles = [-100.0, -100.0] }\nude = { tau = 0.02, order = 1 }'))
 
 TWIN = """
 name = "twin"

@@ -20,7 +20,8 @@ Each stage prints a line when it starts (what it times) and one with its time wh
 it ends (:class:`_Stages`); a stage above :data:`SLOW_STAGE` seconds also names the
 samples it ran and the key that shortens it. The figures are a stage of their own;
 the design figures are drawn alongside, in a forked child, from the stability stage on
-(:mod:`ude_design.report.alongside`), and collected there. The times are in ``summary.json``'s ``timings`` (seconds, wall clock).
+(:mod:`ude_design.report.alongside`), and collected there. The times are in
+``summary.json``'s ``timings`` (seconds, wall clock).
 
 One verdict per run (:mod:`ude_design.verdict`); ``ude-design run`` exits 1 on FAIL.
 With both precisions (the default) the verdict also judges whether float is enough
@@ -129,26 +130,21 @@ def run_main(plant: str, out_dir=None, *, progress=print, duration: float | None
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             st = analyze_stability(d)
-    with output_folder(final, verb="run", name=name, force=force) as out:
+    with output_folder(final, verb="run", name=name, force=force) as out, \
+            Alongside(design_figures, d, st, out, stem=name) as design_figs_job:
+        # the design figures need only d and st: drawn in a child process while the C is
+        # generated and verified (ude_design.report.alongside), collected in the figures stage
         summary = _run_stages(pf, d, st, scenario, settings, out, final, target, progress, stage,
-                              timings, t_start, PRECISIONS[precision], clock_hz)
+                              timings, t_start, design_figs_job, PRECISIONS[precision], clock_hz)
     return summary
 
 
 def _run_stages(pf, d, st, scenario, settings, out, final, target, progress, stage, timings,
-                t_start, precisions=("double", "float"), clock_hz=None) -> dict:
-    (out / "design.json").write_text(dumps("design", design_dict(d, st)))
-    # the design figures need only d and st: drawn in a child process while the C is
-    # generated and verified (ude_design.report.alongside), collected in the figures stage
-    with Alongside(design_figures, d, st, out, stem=pf.plant.name) as design_figs_job:
-        return _run_rest(pf, d, st, scenario, settings, out, final, target, progress, stage,
-                         timings, t_start, precisions, clock_hz, design_figs_job)
-
-
-def _run_rest(pf, d, st, scenario, settings, out, final, target, progress, stage, timings,
-              t_start, precisions, clock_hz, design_figs_job) -> dict:
+                t_start, design_figs_job, precisions=("double", "float"), clock_hz=None) -> dict:
     name = pf.plant.name
     an = d.analysis
+    (out / "design.json").write_text(dumps("design", design_dict(d, st)))
+
     tu = pf.plant.time_unit
     T = d.sample_time
     with stage("generate", f"generate the C ({', '.join(precisions)})"):

@@ -13,7 +13,7 @@ web server or a Dask worker calling :func:`ude_design.run.run_main`), or where
 :meth:`Alongside.result`: the same files, only later.
 
 The files the child writes are byte-identical to those the caller would write
-(tests/test_run_cli.py).
+(tests/test_alongside.py).
 """
 
 from __future__ import annotations
@@ -76,7 +76,7 @@ class Alongside:
             self._proc.join()
         code, self._proc = self._proc.exitcode, None
         if data is None:
-            raise RuntimeError(f"the figures' process ended without an answer (exit code {code})")
+            raise RuntimeError(f"the child process ended without an answer (exit code {code})")
         kind, value = pickle.loads(data)
         if kind == "err":
             raise value

@@ -145,7 +145,7 @@ def _facts(design, graph: ControllerGraph, precision: str) -> dict:
         "discretization": design.discretization,
         # only where there is one (the paper's libraries keep their manifests)
         **({"computation_delay": int(design.computation_delay)}
-           if getattr(design, "computation_delay", 0) else {}),
+           if design.computation_delay else {}),
         "sample_time": design.sample_time,
         "relative_degree": lams,
         "outputs": [str(o) for o in plant.output_names],

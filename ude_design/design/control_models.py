@@ -137,7 +137,7 @@ def to_control(design: Design, kind: str = "closed_loop", *, plant: str = "nomin
     n, nu = p.B.shape
     ns = ctrl.A.shape[0]
     # a computation delay: the sampled loop holds u one sample (held states <u>_held)
-    dly = int(getattr(design, "computation_delay", 0) or 0) if sampled else 0
+    dly = design.computation_delay if sampled else 0
     held = [f"{u}_held" for u in nm["inputs"]] if dly else []
 
     if kind == "plant":

@@ -559,7 +559,7 @@ def eso_linear_controller(design, T: float, kind: str = "eso"):
     order = design.order or (1,) * m
     kinds = [kind] * m if isinstance(kind, str) else list(kind)
     ne = sum(lam + (order[i] if kinds[i] == "observer_ude" else 1) for i, lam in enumerate(lams))
-    delay = int(getattr(design, "computation_delay", 0) or 0)
+    delay = design.computation_delay
     ns = ne + (m if delay else 0)              # the held inputs p after the estimates
     nr = sum(lam + 1 for lam in lams)
     Ad, Bmd, Bud = np.zeros((ns, ns)), np.zeros((ns, m)), np.zeros((ns, m))
@@ -615,7 +615,7 @@ def measured_linear_controller(design, T: float):
     B0 = np.array(an.ude_form.b0, float)
     Binv = np.linalg.inv(B0)
     nf = sum(design.order)
-    delay = int(getattr(design, "computation_delay", 0) or 0)
+    delay = design.computation_delay
     ns = nf + (m if delay else 0)              # the held inputs p after the filter states
     nm = sum(lams)
     nr = sum(lam + 1 for lam in lams)
@@ -715,7 +715,7 @@ def inversion_linear_controller(design, T: float, *, with_ude: bool):
     Binv = np.linalg.inv(B0x)
     order = design.order if with_ude else (0,) * m
     nf = sum(order)
-    delay = int(getattr(design, "computation_delay", 0) or 0)
+    delay = design.computation_delay
     ns = nf + (m if delay else 0)              # the held inputs p after the filter states
     nr = sum(lam + 1 for lam in lams)
     Ad, Bmd, Bud = np.zeros((ns, ns)), np.zeros((ns, n)), np.zeros((ns, m))

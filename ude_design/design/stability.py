@@ -926,7 +926,7 @@ def margins_entry(values: dict | None, loop: str, design) -> dict:
     if loop == "sampled":
         out.update({"method": design.discretization,
                     "observer_form": getattr(design, "observer_form", None),
-                    "computation_delay": int(getattr(design, "computation_delay", 0) or 0),
+                    "computation_delay": design.computation_delay,
                     "sample_time": float(design.sample_time)})
     if values is None:
         out.update({"defined": False, "reason": UNSTABLE_MARGINS})
@@ -1034,7 +1034,7 @@ def _loop_sets(design, point, ctrl_fns, *, values=None, input_scale=1.0, delay_s
     """(controller, plant, continuous eigenvalues, discrete eigenvalues) at ``point``
     (continuous: None for a discrete-native structure). The sampled loop has the design's
     ``computation_delay`` and ``delay_samples`` more."""
-    delay_samples = int(delay_samples) + int(getattr(design, "computation_delay", 0) or 0)
+    delay_samples = int(delay_samples) + design.computation_delay
     ctrl = linear_controller_at(design, point, ctrl_fns)
     plant = linear_plant_at(design, point, values=values, input_scale=input_scale)
     cont = None if structures.of(design).discrete_native else \
@@ -1245,7 +1245,7 @@ def analyze_stability(design: Design) -> Stability:
     Acl = None if native else closed_loop(ctrl0, p_ude)
     e_impl = None if native else _sorted(np.linalg.eigvals(Acl))
     T = design.sample_time
-    dly = int(getattr(design, "computation_delay", 0) or 0)
+    dly = design.computation_delay
     D = discrete_closed_loop(ctrl0, p_ude, T, design.discretization, dly)
     e_disc = _sorted(sampled_eigvals(ctrl0, p_ude, T, design.discretization, dly))
 
@@ -1475,7 +1475,7 @@ def loop_verdict(design, *, values=None, input_scale: float = 1.0, delay_samples
     note = point.note
     if delay_samples:
         note += f"; delay of {int(delay_samples)} samples in the sampled loop only"
-    if getattr(design, "computation_delay", 0):
+    if design.computation_delay:
         note += f"; the design's computation delay of {design.computation_delay} sample too"
     if cont is None:
         note += f"; {design.structure} is discrete-time: no continuous-time verdict"

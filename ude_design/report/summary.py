@@ -23,7 +23,7 @@ def design_dict(d: Design, st: Stability) -> dict:
         "discretization": d.discretization,
         "discretization_default": bool(getattr(d, "default_discretization", False)),
         "observer_form": d.observer_form,
-        "computation_delay": int(getattr(d, "computation_delay", 0) or 0),
+        "computation_delay": d.computation_delay,
         "realisation": d.realisation,
         "saturation": [list(p) for p in d.saturation] if d.saturation else None,
         "gains": d.gains_dict(),
@@ -61,7 +61,7 @@ def design_text(d: Design, st: Stability) -> str:
         f"design of {d.name}: {d.structure} ({d.realisation} UDE), T = {d.sample_time:g} {tu}, "
         f"{d.discretization}" + (f" ({d.observer_form} form)" if d.observer_form else "")
         + (f", computation delay {d.computation_delay} sample (u_k applied at k+1)"
-           if getattr(d, "computation_delay", 0) else "")
+           if d.computation_delay else "")
         + (" (the default: no [design].discretization stated)"
            if getattr(d, "default_discretization", False) else ""),
         f"  relative degree {list(d.analysis.relative_degree)}",

@@ -138,7 +138,7 @@ def harness_source(design, name: str, which: str, bumpless: bool = False) -> str
     With ``[design].computation_delay = 1`` the plant gets, over sample ``k``, the ``u``
     computed at ``k - 1`` (``u_hold0`` over the first sample); ``U`` records the input
     the plant got."""
-    delay = int(getattr(design, "computation_delay", 0) or 0)
+    delay = design.computation_delay
     plant = design.plant
     rhs, out = _rhs_function(plant, which)
     meas = _meas_function(design, which)

@@ -213,7 +213,7 @@ class Evaluator:
         if which == "true" and (point.frozen or not point.found):
             self.true_frozen = bool(point.frozen)      # a time-varying plant stays one
             return None
-        dly = int(getattr(design, "computation_delay", 0) or 0)
+        dly = design.computation_delay
         ctrl, plant, _, disc = S._loop_sets(design, point, fns)   # with its computation delay
         rho = max((abs(z) for z in disc), default=0.0)
         if rho >= 1.0 - 1e-12:

@@ -168,7 +168,7 @@ def loop_run(design, ctl, which: str, x0, r, N: int, substeps: int, start: str) 
                         after=np.zeros(int(N), np.uint8), u0=u0, ref_scale=0.0)
     nm = h.meta["nmeas"]
     # the design's computation delay, in seconds, as the harness delays u
-    delay = np.array([int(getattr(design, "computation_delay", 0) or 0) * float(design.sample_time)])
+    delay = np.array([design.computation_delay * float(design.sample_time)])
     res = h.run(sa, sp_plant.default_p()[None, :], delay, np.zeros((1, nm)),
                 np.zeros((1, nm)), np.zeros(1, np.int64), 0, trajectories=True, blowup=math.inf)
     if res["init_failed"][0]:

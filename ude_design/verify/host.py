@@ -722,7 +722,7 @@ def _python_run(design, plant, controller, x0, r, N, substeps, bumpless):
     u_prev = u0.copy() if bumpless else np.zeros(design.plant.m)
     # a computation delay of K samples: the plant gets, over sample k, the u of k - K
     # (the start's input before the first); the measurement, that of the sample before
-    K = int(getattr(design, "computation_delay", 0) or 0)
+    K = design.computation_delay
     held = [u_prev.copy()] * K
     meas = plant.measure(x, 0.0, u_prev)
     if not is_ref:

@@ -221,7 +221,7 @@ class DesignContext:
         P[:, len(self.varied):] = S.reshape(B, m * m)
         # the design's computation delay (whole samples) comes before any drawn delay
         delay = np.asarray(values.get("delay", np.zeros(B)), float) \
-            + int(getattr(self.design, "computation_delay", 0) or 0) * self.design.sample_time
+            + self.design.computation_delay * self.design.sample_time
         sc = self.scenario
         nm = len(self.map)
         noise = np.zeros((B, nm))

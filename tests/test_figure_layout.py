@@ -30,3 +30,34 @@ def test_pole_map_legends_fit(builtin_design, structure):
         assert len(fig.axes) == 1
     _inside(fig)
     _inside(draw_z_plane(d, st))
+
+
+def test_png_holds_the_pixels_savefig_draws(tmp_path):
+    """save_figure takes Agg's buffer rather than a PNG it would decode again: the file
+    is the one savefig's PNG, palettised the same way, gives (a second route to it)."""
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    from ude_design.report.style import DPI, figure_style, new_figure, save_figure
+
+    with figure_style():
+        fig = new_figure(3.0)
+        ax = fig.add_subplot(1, 1, 1)
+        t = np.linspace(0.0, 1.0, 400)
+        ax.plot(t, np.sin(9 * t), label="sin")
+        ax.fill_between(t, 0, np.cos(5 * t), alpha=0.3)
+        ax.legend()
+        ax.set_title("a title")
+        dpi = fig.dpi
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=DPI)
+    ref = Image.open(io.BytesIO(buf.getvalue())).convert("RGB")
+    ref.quantize(colors=256, method=Image.Quantize.FASTOCTREE).save(
+        tmp_path / "ref.png", format="PNG", compress_level=6)
+    save_figure(fig, tmp_path / "ours.png")
+    assert fig.dpi == dpi                      # the figure is left as it was
+    assert (tmp_path / "ours.png").read_bytes() == (tmp_path / "ref.png").read_bytes()
+    with Image.open(tmp_path / "ours.png") as im:
+        assert im.size == ref.size == (round(6.5 * DPI), round(3.0 * DPI))

@@ -613,3 +613,66 @@ def test_no_peak_of_s_at_the_band_edge(tmp_path):
     lines = "\n".join(t.get_text() for t in fig.texts)
     assert "no peak of |S| in the band: it approaches 1 (0 dB) at high frequency" in lines
     assert "peak |S|" not in lines
+
+
+# ---------------------------------------------------------------------- against python-control
+def _control_numbers(L, w):
+    """python-control's count of encirclements, its response on ``w`` and, for a
+    continuous loop, its margins inside the band of ``w``: a second computation of what
+    the figure draws from the state space."""
+    import control
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        count = int(control.nyquist_response(L).count)
+        x = np.exp(1j * w * L.dt) if L.isdtime() else 1j * w
+        H = np.asarray(L(x), complex).reshape(-1)
+        if L.isdtime():
+            return count, H, None
+        gm, pm, _, wpc, wgc, _ = control.stability_margins(L, returnall=True)
+    lo, hi = w[0], w[-1]
+    gms = sorted(20 * math.log10(g) for g, wc in zip(np.atleast_1d(gm), np.atleast_1d(wpc))
+                 if np.isfinite(g) and g > 0 and lo <= wc <= hi)
+    pms = sorted(p for p, wc in zip(np.atleast_1d(pm), np.atleast_1d(wgc))
+                 if np.isfinite(p) and lo <= wc <= hi)
+    return count, H, (gms, pms)
+
+
+@pytest.mark.parametrize("case", ["wing-rock", "srv02", "beam-unstable", "beam-exact", "twin-tq"])
+def test_loop_numbers_agree_with_python_control(tmp_path, builtin_design, case):
+    """The figure's Nyquist count (N = Z - P from the closed loop's eigenvalues), its
+    response and its crossings (a grid search refined by Brent) agree with python-control's
+    contour count, Horner evaluation and polynomial margins: open-loop unstable (wing
+    rock, P = 2), stable (SRV02), closed-loop unstable (the beam with a slow observer),
+    a sampled L(z) (the beam designed exactly) and the second input of a MIMO plant."""
+    j = 0
+    if case in ("wing-rock", "srv02"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            _, d, st = builtin_design(case)
+    elif case == "twin-tq":
+        d, st = plant_design(tmp_path, TWIN + 'discretization = "euler"\n', "twin")
+        j = 1
+    else:
+        text = BEAM.replace('"euler"', '"exact"') if case == "beam-exact" else BEAM
+        d, st = plant_design(tmp_path, text, "beam")
+    S = frequency.loop_state(st, j)
+    L = frequency.loop_transfer(st, j)
+    w = frequency.frequency_grid(S, d.sample_time)
+    count, H, margins = _control_numbers(L, w)
+    N, P = frequency.nyquist_counts(S)
+    assert N == count
+    if case == "wing-rock":                   # the plant's own unstable pair (module docstring)
+        assert (N, P) == (-2, 2)
+    if case.startswith("beam"):
+        assert N + P > 0                      # the slow observer's loop is unstable
+    ours = frequency._resp(S, w)
+    assert np.max(np.abs(ours - H) / np.maximum(np.abs(H), 1e-300)) < 1e-8
+    z_ours = np.sort_complex(frequency._zeros(S))
+    z_ctrl = np.sort_complex(np.asarray(L.zeros(), complex))
+    z_ctrl = z_ctrl[np.isfinite(z_ctrl)]
+    assert len(z_ours) == len(z_ctrl)
+    if margins is not None:
+        mg = frequency.loop_margins(S, "u", w)
+        gms, pms = margins
+        assert sorted(g for g, _ in mg.gain_margins) == pytest.approx(gms, rel=1e-6, abs=1e-9)
+        assert sorted(p for p, _ in mg.phase_margins) == pytest.approx(pms, rel=1e-6, abs=1e-9)

@@ -61,3 +61,29 @@ def test_png_holds_the_pixels_savefig_draws(tmp_path):
     assert (tmp_path / "ours.png").read_bytes() == (tmp_path / "ref.png").read_bytes()
     with Image.open(tmp_path / "ours.png") as im:
         assert im.size == ref.size == (round(6.5 * DPI), round(3.0 * DPI))
+
+
+def test_log_axes_label_their_ticks_in_plain_text(tmp_path):
+    """Mathtext is off in every figure (user text stays inert), so a log axis' default
+    labels would print their markup ("$\\mathdefault{10^{2}}$"): they read 10², 10⁻³."""
+    import numpy as np
+
+    from ude_design.report.style import (figure_style, new_figure, plain_log_ticks,
+                                         plain_tick_text, save_figure)
+
+    assert plain_tick_text(r"$\mathdefault{10^{-3}}$") == "10\u207b\u00b3"
+    assert plain_tick_text(r"$\mathdefault{10^{12}}$") == "10\u00b9\u00b2"
+    assert plain_tick_text(r"$\mathdefault{2\times10^{1}}$") == "2\u00d710\u00b9"
+    assert plain_tick_text(r"$\mathdefault{1}$") == "1"
+    assert plain_tick_text("$5 a dollar label") == "$5 a dollar label"
+    with figure_style():
+        fig = new_figure(3.0)
+        ax = fig.add_subplot(1, 1, 1)
+        ax.loglog(np.logspace(-3, 4, 50), np.logspace(0, 2, 50))
+        plain_log_ticks(fig)
+        fig.canvas.draw()
+        labels = [t.get_text() for t in ax.get_xticklabels() + ax.get_yticklabels()]
+    assert labels and not [t for t in labels if "$" in t or "mathdefault" in t]
+    assert {"10\u207b\u00b2", "10\u2070", "10\u00b2"} <= set(labels)
+    save_figure(fig, tmp_path / "f.svg")
+    assert "mathdefault" not in (tmp_path / "f.svg").read_text()

@@ -6,16 +6,24 @@ nominal plant linearised at the operating point, and the controller's internal
 analysis (:func:`ude_design.design.stability.loop_at_input`, negative-feedback
 convention ``L_j(s)``). One figure per input:
 
-* Bode magnitude and phase (python-control's :func:`control.bode_plot`), with
+* Bode magnitude and phase of ``L_j(jw) = C (jwI - A)^-1 B + D``, evaluated on
+  the state space (no transfer-function polynomial; the phase unwrapped from a
+  start within 180 deg of -180 deg), with
   every gain crossover (phase margin: the vertical bar from the critical phase
   ``-180 deg`` (mod 360) to the phase) and every phase crossover (gain margin:
   the bar from ``|L|`` to 0 dB; a negative margin means the loop gain may fall
   by that much, as around an open-loop unstable plant) in the plotted band; the
   delay margin ``min over crossovers of (PM mod 360 deg) / w_c`` in seconds and
   in sample times; ``pi/T``, the controller's Nyquist frequency;
-* Nyquist (:func:`control.nyquist_plot`, which indents around poles on the
-  imaginary axis and compresses large arcs) with the unit circle, the
-  critical point, the phase-crossover points and the gain-crossover points;
+* Nyquist: ``L_j`` for ``w >= 0`` (from its DC value, when finite, to its value
+  at infinite frequency or at ``pi/T``) and its mirror image (dashed), arrows in
+  the direction of rising ``w``, with the unit circle, the critical point, the
+  phase-crossover points and the gain-crossover points. The count of clockwise
+  encirclements of -1 is the argument principle's ``N = Z - P``: ``Z`` the
+  eigenvalues of the loop closed with unity negative feedback in the right
+  half-plane (outside the unit circle for a sampled loop), ``P`` the open loop's
+  (poles on the axis or the circle belong to neither, as for a contour indented
+  around them);
 * sensitivity ``|S| = |1/(1 + L)|`` and complementary sensitivity ``|T| =
   |L/(1 + L)|`` in dB, with the peak of ``|S|`` marked. Where ``|S|`` is largest
   at an end of the band of a continuous loop (``iol_ude``: it rises towards
@@ -48,18 +56,19 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.optimize import minimize_scalar
 
-from ..design.stability import UNSTABLE_MARGINS, discrete_loop_at_input, loop_at_input
+from ..design.stability import (UNSTABLE_MARGINS, StateMatrices, _at_dc, _freq, _freq_z,
+                                _model, discrete_loop_at_input, loop_at_input)
 from .figures import with_unit
-from .style import figure_style, new_figure, save_figure
+from .style import figure_style, new_figure, plain_log_ticks, save_figure
 
 if TYPE_CHECKING:
     import control
 
-__all__ = ["LoopMargins", "loop_margins", "loop_transfer", "draw_loop", "loop_figures",
+__all__ = ["LoopMargins", "loop_margins", "loop_state", "loop_transfer", "nyquist_counts", "draw_loop", "loop_figures",
            "frequency_grid", "margin_lines", "loop_is_stable", "NYQUIST_VIEW"]
 
 #: Half-width of the Nyquist panel around the origin (widened to show a phase
-#: crossover with |L| up to 15, where python-control starts compressing the curve).
+#: crossover with |L| up to 15).
 NYQUIST_VIEW = 2.5
 
 
@@ -107,6 +116,18 @@ class LoopMargins:
         return min(self.phase_margins, key=lambda p: abs(p[0])) if self.phase_margins else None
 
 
+def loop_state(stability, j: int) -> StateMatrices:
+    """``L_j`` of :func:`loop_transfer` as :class:`ude_design.design.stability.StateMatrices`
+    (``dt``: None for ``L_j(s)``, the sample time for ``L_j(z)``), what the figure reads,
+    without importing python-control (most of a second)."""
+    m = stability.matrices
+    ctrl = m.get("controller_nominal", m["controller"])
+    if m.get("sampled_only"):
+        return discrete_loop_at_input(ctrl, m["plant_nominal"], m["sample_time"], m["method"], j,
+                                      m.get("computation_delay", 0), raw=True)
+    return loop_at_input(ctrl, m["plant_nominal"], j, raw=True)
+
+
 def loop_transfer(stability, j: int) -> control.StateSpace:
     """``L_j(s)`` of the stability analysis' controller and nominal plant (its margins' loop).
 
@@ -123,12 +144,66 @@ def loop_transfer(stability, j: int) -> control.StateSpace:
     control.StateSpace
         Continuous; discrete (``dt = T``) for a discrete-native structure.
     """
-    m = stability.matrices
-    ctrl = m.get("controller_nominal", m["controller"])
-    if m.get("sampled_only"):
-        return discrete_loop_at_input(ctrl, m["plant_nominal"], m["sample_time"], m["method"], j,
-                                      m.get("computation_delay", 0))
-    return loop_at_input(ctrl, m["plant_nominal"], j)
+    L = loop_state(stability, j)
+    return _model(L.A, L.B, L.C, L.D, L.dt)
+
+
+def _sample_time(L) -> float | None:
+    """The sample time of a sampled loop, None for a continuous one (python-control's
+    continuous ``dt`` is 0, :class:`StateMatrices`' None)."""
+    dt = getattr(L, "dt", None)
+    return float(dt) if dt else None
+
+
+def _abcd(L) -> tuple:
+    return tuple(np.asarray(M, float).reshape(np.shape(M)) for M in (L.A, L.B, L.C, L.D))
+
+
+def _poles(L) -> np.ndarray:
+    A = _abcd(L)[0]
+    return np.linalg.eigvals(A) if A.size else np.zeros(0, complex)
+
+
+def _zeros(L) -> np.ndarray:
+    """The finite transmission zeros of a SISO ``L``: the generalised eigenvalues of its
+    system matrix ``[[A, B], [C, D]]`` against ``diag(I, 0)``."""
+    import scipy.linalg
+    A, B, C, D = _abcd(L)
+    n = A.shape[0]
+    if not n:
+        return np.zeros(0, complex)
+    M = np.block([[A, B], [C, D]])
+    E = np.zeros_like(M)
+    E[:n, :n] = np.eye(n)
+    z = scipy.linalg.eigvals(M, E)
+    return z[np.isfinite(z)]
+
+
+def _unstable_count(vals, discrete: bool) -> int:
+    """Eigenvalues outside the unit circle (``discrete``) or in the open right half-plane,
+    beyond 1e-6 of the set's own scale (a double root at the origin splits by about
+    1e-8 of it from rounding alone)."""
+    vals = np.atleast_1d(np.asarray(vals, complex))
+    if not vals.size:
+        return 0
+    if discrete:
+        return int(np.sum(np.abs(vals) > 1.0 + 1e-9))
+    return int(np.sum(vals.real > 1e-6 * float(np.max(np.abs(vals)))))
+
+
+def nyquist_counts(L) -> tuple[int | None, int]:
+    """``(N, P)`` of a SISO loop ``L`` under unity negative feedback: ``P`` its unstable
+    poles, ``N = Z - P`` the clockwise encirclements of -1 by the argument principle
+    (``Z``: the unstable eigenvalues of ``A - B C / (1 + D)``; module docstring).
+    ``N`` is None for an ill-posed loop (``1 + D = 0``)."""
+    A, B, C, D = _abcd(L)
+    discrete = _sample_time(L) is not None
+    P = _unstable_count(_poles(L), discrete)
+    e = 1.0 + (float(D.reshape(-1)[0]) if D.size else 0.0)
+    if e == 0.0:
+        return None, P
+    Z = _unstable_count(np.linalg.eigvals(A - B @ C / e), discrete) if A.size else 0
+    return Z - P, P
 
 
 def frequency_grid(L, sample_time: float, n: int = 1500) -> np.ndarray:
@@ -136,7 +211,7 @@ def frequency_grid(L, sample_time: float, n: int = 1500) -> np.ndarray:
 
     Parameters
     ----------
-    L : control.StateSpace
+    L : StateMatrices or control.StateSpace
     sample_time : float
     n : int
 
@@ -145,25 +220,30 @@ def frequency_grid(L, sample_time: float, n: int = 1500) -> np.ndarray:
     numpy.ndarray
         rad/s, whole decades at both ends.
     """
-    roots = np.concatenate([np.atleast_1d(L.poles()), np.atleast_1d(L.zeros())])
+    poles = _poles(L)
+    roots = np.concatenate([poles, _zeros(L)])
     mags = np.abs(roots[np.isfinite(roots)])
     mags = mags[mags > 1e-9]
+    pmax = np.max(np.abs(poles)) if poles.size else 0.0
     if mags.size:
-        top = np.max(mags[mags < 1e3 * np.max(np.abs(L.poles()) + 1e-9)]) if np.any(
-            mags < 1e3 * np.max(np.abs(L.poles()) + 1e-9)) else np.max(mags)
+        top = np.max(mags[mags < 1e3 * (pmax + 1e-9)]) if np.any(
+            mags < 1e3 * (pmax + 1e-9)) else np.max(mags)
         lo, hi = np.min(mags) / 10.0, max(top * 10.0, math.pi / sample_time)
     else:
         lo, hi = 1e-2, max(1e2, math.pi / sample_time)
-    if L.isdtime():                       # the sampled loop ends at the Nyquist frequency
+    if _sample_time(L) is not None:       # the sampled loop ends at the Nyquist frequency
         return np.logspace(math.floor(math.log10(min(lo, 0.1 / sample_time))),
                            math.log10(math.pi / sample_time), n)
     return np.logspace(math.floor(math.log10(lo)), math.ceil(math.log10(hi)), n)
 
 
 def _resp(L, w):
-    s = 1j * np.asarray(w, float)
-    x = np.exp(s * L.dt) if L.isdtime() else s
-    return np.asarray(L(x), complex).reshape(-1)
+    """``L(jw)``, or ``L(e^(jwT))`` of a sampled loop, from the state space."""
+    A, B, C, D = _abcd(L)
+    T = _sample_time(L)
+    w = np.atleast_1d(np.asarray(w, float))
+    H = _freq(A, B, C, D, w) if T is None else _freq_z(A, B, C, D, w, T)
+    return H[:, 0, 0]
 
 
 def _peak_s(L, w):
@@ -178,13 +258,14 @@ def _peak_s(L, w):
     return float(S[k]), float(w[k])
 
 
-def _sampled_crossings(L, w):
-    """Gain margins, phase margins and their frequencies of a sampled loop on ``w``.
+def _grid_crossings(L, w):
+    """Gain margins, phase margins and their frequencies of ``L`` on the grid ``w``.
 
-    The response on ``z = e^(j w T)`` up to the Nyquist frequency (the last grid
-    point, where ``z = -1`` and ``L`` is real): sign changes of ``|L| - 1`` (gain
-    crossovers) and of ``Im L`` where ``Re L < 0`` (phase crossovers, ``z = -1``
-    included), refined by Brent's method in ``log w``.
+    Sign changes of ``|L| - 1`` (gain crossovers) and of ``Im L`` where ``L`` is real
+    and negative at the refined point (phase crossovers; a sign change through a pole
+    on the axis is none), refined by Brent's method in ``log w``. For a sampled loop
+    the grid ends at the Nyquist frequency, where ``z = -1`` and ``L`` is real: a
+    phase crossover when negative.
     """
     from scipy.optimize import brentq
     lw = np.log10(w)
@@ -203,11 +284,11 @@ def _sampled_crossings(L, w):
     for k in np.nonzero(np.sign(im[:-1]) * np.sign(im[1:]) < 0)[0]:
         x = brentq(lambda v: at(v).imag, lw[k], lw[k + 1], xtol=1e-13)
         h = at(x)
-        if h.real < 0:
+        if np.isfinite(h) and h.real < 0 and abs(h.imag) <= 1e-6 * abs(h):
             gm.append(1.0 / abs(h))
             wpc.append(10 ** x)
     end = H[-1]
-    if end.real < 0 and abs(end.imag) <= 1e-9 * abs(end):
+    if _sample_time(L) is not None and end.real < 0 and abs(end.imag) <= 1e-9 * abs(end):
         gm.append(1.0 / abs(end))
         wpc.append(float(w[-1]))
     return gm, pm, wpc, wgc
@@ -218,7 +299,7 @@ def loop_margins(L, name: str, w: np.ndarray) -> LoopMargins:
 
     Parameters
     ----------
-    L : control.StateSpace
+    L : StateMatrices or control.StateSpace
         SISO loop transfer (negative feedback).
     name : str
         The input's name.
@@ -229,13 +310,7 @@ def loop_margins(L, name: str, w: np.ndarray) -> LoopMargins:
     -------
     LoopMargins
     """
-    if L.isdtime():
-        gm, pm, wpc, wgc = _sampled_crossings(L, w)
-    else:
-        import control      # python-control costs most of a second of import: only here
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            gm, pm, _, wpc, wgc, _ = control.stability_margins(L, returnall=True)
+    gm, pm, wpc, wgc = _grid_crossings(L, w)
     lo, hi = float(w[0]), float(w[-1]) * (1 + 1e-12)
     gms = tuple((float(20 * np.log10(g)), float(wc)) for g, wc in zip(np.atleast_1d(gm), np.atleast_1d(wpc))
                 if np.isfinite(g) and g > 0 and np.isfinite(wc) and lo <= wc <= hi)
@@ -244,7 +319,7 @@ def loop_margins(L, name: str, w: np.ndarray) -> LoopMargins:
     delays = [math.radians(float(np.remainder(p, 360.0))) / wc for p, wc in pms]
     peak = _peak_s(L, w)
     top = peak[1] >= float(w[-1]) * (1 - 1e-9)
-    inside = not (peak[1] <= lo * (1 + 1e-9) or (top and not L.isdtime()))
+    inside = not (peak[1] <= lo * (1 + 1e-9) or (top and _sample_time(L) is None))
     return LoopMargins(input=name, gain_margins=gms, phase_margins=pms,
                        delay_margin=min(delays) if delays else None,
                        peak_sensitivity=peak, band=(lo, hi), peak_inside=inside)
@@ -319,7 +394,7 @@ def loop_is_stable(stability, L, unstable_closed_loop: int) -> bool:
     ``margins_continuous`` for a continuous ``L``) are defined, and Nyquist counts no
     unstable closed-loop pole (``unstable_closed_loop = N + P``)."""
     entries = [stability.margins]
-    if not L.isdtime():
+    if _sample_time(L) is None:
         entries.append(stability.margins_continuous)
     return unstable_closed_loop == 0 and all((e or {}).get("defined", True) for e in entries)
 
@@ -327,6 +402,62 @@ def loop_is_stable(stability, L, unstable_closed_loop: int) -> bool:
 def _critical_phase(phase_deg: float) -> float:
     """The odd multiple of 180 deg nearest to ``phase_deg``."""
     return 180.0 * (2 * round((phase_deg - 180.0) / 360.0) + 1)
+
+
+def _bode(ax_mag, ax_ph, w, H, label: str) -> None:
+    """``|H|`` in dB and its phase in degrees against ``w`` (log axis): the phase unwrapped
+    from a start within 180 deg of -180 deg, ticks at multiples of 45 deg."""
+    from matplotlib.ticker import MultipleLocator
+    with np.errstate(divide="ignore"):
+        ax_mag.semilogx(w, 20 * np.log10(np.abs(H)), color="C0", label=label)
+    phase = np.angle(H)
+    if abs(phase[0] + math.pi) > math.pi:
+        phase = phase - 2 * math.pi * round((phase[0] + math.pi) / (2 * math.pi))
+    deg = np.degrees(np.unwrap(phase))
+    ax_ph.semilogx(w, deg, color="C0", label=label)
+    span = float(np.max(deg) - np.min(deg)) if deg.size else 0.0
+    ax_ph.yaxis.set_major_locator(MultipleLocator(45.0 * max(1, math.ceil(span / 45.0 / 8))))
+    ax_mag.set_xlim(w[0], w[-1])
+
+
+def _nyquist(ax, L, H, R: float, label: str) -> None:
+    """``L`` for ``w >= 0`` (solid; from the DC value when finite, to ``L(inf) = D`` of a
+    continuous loop, the grid's last point being ``pi/T`` of a sampled one) and its
+    mirror image (dashed), each with two arrows in the direction of rising ``w`` placed
+    along the part inside the view ``|L| <= R``."""
+    A, B, C, D = _abcd(L)
+    sampled = _sample_time(L) is not None
+    pts = np.asarray(H, complex)
+    dc = _at_dc(A, B, C, D, 1.0 if sampled else 0.0)
+    if dc is not None and np.isfinite(dc):
+        pts = np.concatenate([[dc], pts])
+    if not sampled:
+        pts = np.concatenate([pts, [complex(D.reshape(-1)[0]) if D.size else 0j]])
+    ax.plot(pts.real, pts.imag, color="C0", label=label)
+    mirror = np.conj(pts)[::-1]                  # w from -inf (or -pi/T) up to 0
+    ax.plot(mirror.real, mirror.imag, color="C0", ls="--")
+    for curve in (pts, mirror):
+        _arrows(ax, curve, R)
+
+
+def _arrows(ax, pts, R: float, n: int = 2) -> None:
+    """``n`` arrow heads on the polyline ``pts`` at equal arc lengths of its part inside
+    ``|z| <= R``, pointing along it."""
+    ok = np.isfinite(pts) & (np.abs(pts) <= R)
+    seg = ok[:-1] & ok[1:]
+    lengths = np.where(seg, np.abs(np.diff(pts)), 0.0)
+    total = float(np.sum(lengths))
+    if total <= 0:
+        return
+    cum = np.cumsum(lengths)
+    for k in range(n):
+        i = int(np.searchsorted(cum, total * (k + 0.5) / n))
+        i = min(i, len(pts) - 2)
+        a, b = pts[i], pts[i + 1]
+        if a == b:
+            continue
+        ax.annotate("", xy=(b.real, b.imag), xytext=(a.real, a.imag),
+                    arrowprops=dict(arrowstyle="-|>", color="C0", lw=0.0, mutation_scale=10))
 
 
 def draw_loop(design, stability, j: int):
@@ -346,15 +477,12 @@ def draw_loop(design, stability, j: int):
     plant = design.plant
     u = str(plant.inputs[j])
     T = design.sample_time
-    L = loop_transfer(stability, j)
+    L = loop_state(stability, j)
+    sampled = L.dt is not None
     w = frequency_grid(L, T)
     mg = loop_margins(L, u, w)
     H = _resp(L, w)
-    poles = np.atleast_1d(L.poles())
-    if L.isdtime():
-        P = int(np.sum(np.abs(poles) > 1.0 + 1e-9))
-    else:
-        P = int(np.sum(poles.real > 1e-6 * max(1.0, float(np.max(np.abs(poles))))))
+    N, P = nyquist_counts(L)
     with figure_style():
         fig = new_figure(7.2)
         gs = fig.add_gridspec(2, 2)
@@ -362,16 +490,8 @@ def draw_loop(design, stability, j: int):
         ax_ph = fig.add_subplot(gs[1, 0], sharex=ax_mag)
         ax_ny = fig.add_subplot(gs[0, 1])
         ax_s = fig.add_subplot(gs[1, 1])
-        import control      # python-control costs most of a second of import: only here
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            control.bode_plot(L, w, ax=np.array([[ax_mag], [ax_ph]]), dB=True, deg=True,
-                              display_margins=False, title="", label=f"L({u})",
-                              legend_loc=False)
-            nyq = control.nyquist_response(L)
-            control.nyquist_plot(nyq, ax=ax_ny, title="", label=f"L({u})", legend_loc=False)
-        N = int(nyq.count)
-        if not loop_is_stable(stability, L, N + P):
+        _bode(ax_mag, ax_ph, w, H, f"L({u})")
+        if N is None or not loop_is_stable(stability, L, N + P):
             mg = replace(mg, defined=False)
         marked = mg.defined
         # Bode: crossovers and margins
@@ -405,14 +525,17 @@ def draw_loop(design, stability, j: int):
         if ax_ph.get_legend_handles_labels()[0]:
             ax_ph.legend(loc="best", fontsize=7)
         # Nyquist near the critical point: unit circle, -1, crossover points
-        th = np.linspace(0, 2 * np.pi, 361)
-        ax_ny.plot(np.cos(th), np.sin(th), color="0.5", lw=0.7, ls=":", label="unit circle")
-        ax_ny.plot([-1], [0.0], "+", color="red", ms=9, mew=1.5, label="-1")
         R = NYQUIST_VIEW
-        for k, (g_db, wc) in enumerate(mg.gain_margins if marked else ()):
+        for g_db, wc in (mg.gain_margins if marked else ()):
             z = _resp(L, [wc])[0]
             if abs(z) < 15.0:
                 R = max(R, 1.15 * abs(z))
+        _nyquist(ax_ny, L, H, R, f"L({u})")
+        th = np.linspace(0, 2 * np.pi, 361)
+        ax_ny.plot(np.cos(th), np.sin(th), color="0.5", lw=0.7, ls=":", label="unit circle")
+        ax_ny.plot([-1], [0.0], "+", color="red", ms=9, mew=1.5, label="-1")
+        for k, (g_db, wc) in enumerate(mg.gain_margins if marked else ()):
+            z = _resp(L, [wc])[0]
             ax_ny.plot([z.real], [z.imag], "o", color="C3", ms=5,
                        label="phase crossover" if k == 0 else None)
         for k, (p, wc) in enumerate(mg.phase_margins if marked else ()):
@@ -443,14 +566,15 @@ def draw_loop(design, stability, j: int):
         ax_ny.set_title(f"Nyquist, near -1 (|L| <= {R:.2g})")
         ax_s.set_title("sensitivity")
         fig.suptitle(f"{design.name} ({design.structure}): "
-                     + ("sampled loop" if L.isdtime() else "loop")
+                     + ("sampled loop" if sampled else "loop")
                      + f" broken at input {with_unit(u, plant.unit(u))}")
         lines = margin_lines(mg, T, N, P, time_unit=design.plant.time_unit,
-                             s_limit=None if L.isdtime() else _s_limit(L))
+                             s_limit=None if sampled else _s_limit(L))
         fig.text(0.02, 0.01, "\n".join(lines), ha="left", va="bottom", fontsize=8)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)
-            fig.tight_layout(rect=(0, (0.16 * len(lines) + 0.08) / 7.2, 1, 1))
+            plain_log_ticks(fig)
+            fig.tight_layout(rect=(0, (0.16 * len(lines) + 0.08) / 7.2, 1, 1), h_pad=1.5)
     return fig, mg
 
 

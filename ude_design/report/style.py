@@ -13,17 +13,19 @@ so nothing global is touched and no figure is left open.
 
 from __future__ import annotations
 
+import re
 import warnings
 from contextlib import contextmanager
 from pathlib import Path
 
 import matplotlib
+from matplotlib.ticker import LogFormatterSciNotation
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.backends.backend_svg import FigureCanvasSVG
 from matplotlib.figure import Figure
 
 __all__ = ["DPI", "WIDTH_IN", "RC", "INERT_TEXT", "FORMATS", "figure_style", "new_figure", "save_figure",
-           "check_format"]
+           "check_format", "plain_tick_text", "PlainLogFormatter", "plain_log_ticks"]
 
 #: Resolution of PNG files (dots per inch at the figure's print size).
 DPI = 200
@@ -72,6 +74,43 @@ def new_figure(height_in: float, width_in: float = WIDTH_IN) -> Figure:
     return fig
 
 
+_SUPERSCRIPT = str.maketrans("0123456789-\N{MINUS SIGN}+", "\u2070\u00b9\u00b2\u00b3\u2074\u2075"
+                             "\u2076\u2077\u2078\u2079\u207b\u207b\u207a")
+
+
+def plain_tick_text(label: str) -> str:
+    """A log axis' tick label ``$\\mathdefault{10^{-3}}$`` as plain text, ``10\u207b\u00b3``
+    (``2\u00d710\u00b2`` for a minor tick), since mathtext is off for every figure
+    (:data:`INERT_TEXT`): unparsed, the label would print its markup."""
+    m = re.fullmatch(r"\$\\mathdefault\{(.*)\}\$", label)
+    if not m:
+        return label
+    body = re.sub(r"\^\{([^{}]*)\}", lambda g: g.group(1).translate(_SUPERSCRIPT), m.group(1))
+    return body.replace("\\times", "\u00d7").replace("{", "").replace("}", "")
+
+
+class PlainLogFormatter(LogFormatterSciNotation):
+    """Matplotlib's log-axis labels (the same ticks, the same choice of which to label),
+    written by :func:`plain_tick_text` without mathtext."""
+
+    def __call__(self, x, pos=None):
+        return plain_tick_text(super().__call__(x, pos))
+
+
+def plain_log_ticks(fig: Figure) -> None:
+    """Give every log (and symlog) axis of ``fig`` :class:`PlainLogFormatter`, keeping each
+    formatter's settings (:func:`save_figure` does this before drawing)."""
+    for ax in fig.axes:
+        for axis in (ax.xaxis, ax.yaxis):
+            for get, put in ((axis.get_major_formatter, axis.set_major_formatter),
+                             (axis.get_minor_formatter, axis.set_minor_formatter)):
+                f = get()
+                if isinstance(f, LogFormatterSciNotation) and not isinstance(f, PlainLogFormatter):
+                    new = PlainLogFormatter.__new__(PlainLogFormatter)
+                    new.__dict__.update(f.__dict__)
+                    put(new)
+
+
 def check_format(fmt: str) -> str:
     """``fmt`` if it is one of :data:`FORMATS`.
 
@@ -107,6 +146,7 @@ def save_figure(fig: Figure, path: str | Path, fmt: str | None = None) -> Path:
     """
     path = Path(path)
     fmt = check_format(fmt or path.suffix.lstrip(".").lower())
+    plain_log_ticks(fig)
     with figure_style(), warnings.catch_warnings():
         # layout warnings are about looks, not results; nothing reaches stderr
         warnings.simplefilter("ignore", UserWarning)

@@ -299,7 +299,7 @@ def _scale(axis, set_scale, values) -> None:
 def front_figure(r, path) -> Path:
     """Tracking against noise gain of every simulated candidate (colour: sampled phase
     margin), the front joined, the starting and the chosen design marked."""
-    from ..report.style import figure_style, new_figure, save_figure
+    from ..report.style import figure_style, new_figure, plain_log_ticks, save_figure
     with figure_style():
         fig = new_figure(3.6)
         ax = fig.add_subplot(1, 1, 1)
@@ -334,5 +334,6 @@ def front_figure(r, path) -> Path:
         ax.set_ylabel("tracking: max |e| after the transient")
         ax.set_title(f"{r.plant}: tune front (goal {r.goal})")
         ax.legend(loc="best")
+        plain_log_ticks(fig)
         fig.tight_layout()
     return save_figure(fig, path)

@@ -321,21 +321,25 @@ def _loop_scaling(ctrl, plant, delay_samples: int = 0) -> np.ndarray:
     return d
 
 
-def sampled_eigvals(ctrl, plant, T: float, method: str, delay_samples: int = 0) -> np.ndarray:
+def sampled_eigvals(ctrl, plant, T: float, method: str, delay_samples: int = 0, *,
+                    scaling: np.ndarray | None = None) -> np.ndarray:
     """The eigenvalues of :func:`discrete_closed_loop`, computed in the units of
-    :func:`_loop_scaling` (a similarity: the same eigenvalues, to rounding)."""
+    :func:`_loop_scaling` (a similarity: the same eigenvalues, to rounding; ``scaling``:
+    that function's answer for this loop, which does not depend on ``T``, given by a
+    caller that asks at many sample times)."""
     with np.errstate(over="ignore", invalid="ignore"):
         D = discrete_closed_loop(ctrl, plant, T, method, delay_samples)
     if not D.size:
         return np.zeros(0, complex)
     if not np.all(np.isfinite(D)):
         return np.array([np.inf], complex)
-    d = _loop_scaling(ctrl, plant, delay_samples)
+    d = _loop_scaling(ctrl, plant, delay_samples) if scaling is None else scaling
     return np.linalg.eigvals(D * d[None, :] / d[:, None])
 
 
-def _sampled_rho(ctrl, plant, T: float, method: str, delay_samples: int = 0) -> float:
-    z = sampled_eigvals(ctrl, plant, T, method, delay_samples)
+def _sampled_rho(ctrl, plant, T: float, method: str, delay_samples: int = 0, *,
+                 scaling: np.ndarray | None = None) -> float:
+    z = sampled_eigvals(ctrl, plant, T, method, delay_samples, scaling=scaling)
     return float(np.max(np.abs(z))) if z.size else 0.0
 
 
@@ -377,13 +381,14 @@ def _max_stable_T(ctrl, plant, method: str, continuous_stable: bool | None,
     if rates is None:
         rates = loop_rates(None if callable(ctrl) else ctrl, plant)
     w_lo, w_hi = rates
+    scaling = None if callable(ctrl) else _loop_scaling(ctrl, plant, delay)
 
     def rho_at(T):
         try:
             c = at(T)
         except DesignError:             # an exact redesign refused there (aliasing modes)
             return float("inf")
-        return _sampled_rho(c, plant, T, method, delay)
+        return _sampled_rho(c, plant, T, method, delay, scaling=scaling)
     grid = _per_decade(1e-4 / w_hi, 1e4 / w_lo, per_decade)
     last_ok = None
     for T in grid:
@@ -857,6 +862,12 @@ def _sigma_max(h) -> float:
     return float(np.linalg.svd(np.atleast_2d(h), compute_uv=False)[0])
 
 
+def _sigma_max_each(H) -> np.ndarray:
+    """:func:`_sigma_max` of every ``H[k]`` of a stack of matrices, in one LAPACK call."""
+    H = np.asarray(H)
+    return np.linalg.svd(H, compute_uv=False)[:, 0] if len(H) else np.zeros(0)
+
+
 def _s_t_peaks(Hf, w, Hs, L=None, T: float | None = None) -> tuple[float, float]:
     """``(peak |S|, peak |T|)`` of a loop ``Hf(w)`` (grid values ``Hs``), refined by
     :func:`_peak` and, given the loop's state space ``L = (A, B, C, D)`` (``T``: sampled),
@@ -898,7 +909,7 @@ def _margins_sampled(ctrl, plant, T: float, method: str, delay: int = 0) -> dict
     N = discrete_noise_to_u(ctrl, plant, T, method, delay, raw=True)
     Hn = _freq_z(N.A, N.B, N.C, N.D, w, T)
     noise = _peak(lambda x: _sigma_max(_freq_z(N.A, N.B, N.C, N.D, [x], T)[0]), w,
-                  [_sigma_max(h) for h in Hn])
+                  _sigma_max_each(Hn))
     noise = peak_gain(N.A, N.B, N.C, N.D, noise, discrete_T=T)
 
     def fin(v):
@@ -1005,7 +1016,7 @@ def _margins(ctrl, plant) -> dict:
     N = noise_to_u(ctrl, plant, raw=True)
     Hn = _freq(N.A, N.B, N.C, N.D, w)
     noise = _peak(lambda x: _sigma_max(_freq(N.A, N.B, N.C, N.D, [x])[0]), w,
-                  [_sigma_max(h) for h in Hn])
+                  _sigma_max_each(Hn))
     noise = max(noise, float(np.linalg.svd(N.D, compute_uv=False)[0]) if N.D.size else 0.0)
     noise = peak_gain(N.A, N.B, N.C, N.D, noise)
 

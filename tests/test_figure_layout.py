@@ -87,3 +87,23 @@ def test_log_axes_label_their_ticks_in_plain_text(tmp_path):
     assert {"10\u207b\u00b2", "10\u2070", "10\u00b2"} <= set(labels)
     save_figure(fig, tmp_path / "f.svg")
     assert "mathdefault" not in (tmp_path / "f.svg").read_text()
+
+
+def test_a_long_figure_title_is_wrapped_inside_the_figure():
+    """A Monte Carlo title with its plant, case and interval ran past both edges of the
+    figure: style.suptitle breaks it at spaces so that every line fits."""
+    from ude_design.report.style import figure_style, new_figure, suptitle
+
+    long = ("a_plant_with_a_long_name: Monte Carlo, 4000 samples, case step_with_noise: "
+            "P(stable) = 0.825, 95 % CI [0.6805, 0.9125]")
+    with figure_style():
+        fig = new_figure(3.0)
+        fig.add_subplot(1, 1, 1)
+        t = suptitle(fig, long)
+        short = suptitle(new_figure(3.0), "wing_rock: grid")
+        fig.canvas.draw()
+        r = fig.canvas.get_renderer()
+        bb = t.get_window_extent(r)
+    assert t.get_text().replace("\n", " ") == long and "\n" in t.get_text()
+    assert short.get_text() == "wing_rock: grid"
+    assert fig.bbox.x0 <= bb.x0 and bb.x1 <= fig.bbox.x1

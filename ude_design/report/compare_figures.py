@@ -20,7 +20,7 @@ import numpy as np
 from matplotlib.lines import Line2D
 
 from .figures import output_unit, with_unit
-from .style import WIDTH_IN, figure_style, new_figure, save_figure
+from .style import WIDTH_IN, figure_style, new_figure, save_figure, suptitle
 
 __all__ = ["compare_figure", "draw_compare", "RUN_STYLES", "run_style"]
 
@@ -65,7 +65,7 @@ def draw_compare(runs, title: str):
         fig = new_figure(6.2, WIDTH_IN)
         axes = fig.subplots(3, 1, sharex=True)
         if not runs:
-            fig.suptitle(title)
+            suptitle(fig, title)
             return fig
         plant = runs[0][1].plant
         lams = runs[0][1].analysis.relative_degree
@@ -131,7 +131,7 @@ def draw_compare(runs, title: str):
         rows = -(-len(handles) // ncol)
         fig.legend(handles=handles, loc="lower center", ncol=ncol, fontsize=7,
                    frameon=False, handlelength=3.2)
-        fig.suptitle(title)
+        suptitle(fig, title)
         fig.tight_layout(rect=(0, (0.18 * rows + 0.1) / 6.2, 1, 1))
         return fig
 

@@ -28,7 +28,7 @@ import numpy as np
 import sympy as sp
 
 from ..model.plant import TIME
-from .style import WIDTH_IN, figure_style, new_figure, save_figure
+from .style import WIDTH_IN, figure_style, new_figure, save_figure, suptitle
 
 __all__ = ["case_figure", "draw_case", "PANELS", "MIMO_PANELS", "panel_titles", "output_unit",
            "with_unit"]
@@ -192,7 +192,7 @@ def draw_case(design, res, title: str):
         if res.diverged:
             fig.text(0.5, 0.005, f"diverged at t = {res.t[n - 1]:.3f} s", ha="center",
                      va="bottom", color="red")
-        fig.suptitle(title)
+        suptitle(fig, title)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)
             fig.tight_layout()

@@ -59,7 +59,7 @@ from scipy.optimize import minimize_scalar
 from ..design.stability import (UNSTABLE_MARGINS, StateMatrices, _at_dc, _freq, _freq_z,
                                 _model, discrete_loop_at_input, loop_at_input)
 from .figures import with_unit
-from .style import figure_style, new_figure, plain_log_ticks, save_figure
+from .style import figure_style, new_figure, plain_log_ticks, save_figure, suptitle
 
 if TYPE_CHECKING:
     import control
@@ -565,7 +565,7 @@ def draw_loop(design, stability, j: int):
         ax_mag.set_title("Bode")
         ax_ny.set_title(f"Nyquist, near -1 (|L| <= {R:.2g})")
         ax_s.set_title("sensitivity")
-        fig.suptitle(f"{design.name} ({design.structure}): "
+        suptitle(fig, f"{design.name} ({design.structure}): "
                      + ("sampled loop" if sampled else "loop")
                      + f" broken at input {with_unit(u, plant.unit(u))}")
         lines = margin_lines(mg, T, N, P, time_unit=design.plant.time_unit,

@@ -36,7 +36,7 @@ from scipy.optimize import linear_sum_assignment
 from ..design.stability import sampled_eigvals
 from ..errors import DesignError
 from .eigensets import REQUESTED, SetStyle, eigenvalue_sets, min_damping
-from .style import WIDTH_IN, figure_style, new_figure, save_figure
+from .style import WIDTH_IN, figure_style, new_figure, save_figure, suptitle
 
 __all__ = ["pole_map", "z_plane_map", "draw_pole_map", "draw_z_plane", "requested_poles",
            "pair_sets", "sample_time_paths", "tmax_loop", "ZOOM_RATIO"]
@@ -236,7 +236,7 @@ def draw_pole_map(design, stability):
         ncol = 2
         rows = math.ceil(len(labels) / ncol)
         fig.legend(handles, labels, loc="lower center", ncol=ncol, frameon=False)
-        fig.suptitle(f"{design.name} ({design.structure}): closed-loop eigenvalues, s-plane")
+        suptitle(fig, f"{design.name} ({design.structure}): closed-loop eigenvalues, s-plane")
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)
             fig.tight_layout(rect=(0, _legend_room(rows, height), 1, 1))
@@ -425,7 +425,7 @@ def draw_z_plane(design, stability):
         handles, labels = ha + hb, la + lb
         rows = math.ceil(len(labels) / 2)
         fig.legend(handles, labels, loc="lower center", ncol=2, frameon=False)
-        fig.suptitle(f"{design.name} ({design.structure}): sampled loop, z-plane")
+        suptitle(fig, f"{design.name} ({design.structure}): sampled loop, z-plane")
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)
             fig.tight_layout(rect=(0, _legend_room(rows, 4.0), 1, 1))

@@ -25,7 +25,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .figures import panel_titles  # noqa: E402
-from .style import WIDTH_IN, figure_style, plain_log_ticks, save_figure  # noqa: E402
+from .style import WIDTH_IN, figure_style, plain_log_ticks, save_figure, suptitle  # noqa: E402
 from ..design import structures  # noqa: E402
 
 __all__ = ["write_report", "grid1d_figure", "grid2d_figure", "montecarlo_figure", "worst_figure",
@@ -177,7 +177,7 @@ def grid1d_figure(result):
     if result.summary["axes"][0]["scale"] == "log":
         axes[-1].set_xscale("log")
     _categorical_ticks(axes[-1].xaxis, result.summary["axes"][0])
-    fig.suptitle(f"{result.summary['plant']}: {name} grid, case {result.summary['case']}")
+    suptitle(fig, f"{result.summary['plant']}: {name} grid, case {result.summary['case']}")
     plain_log_ticks(fig)
     fig.tight_layout()
     return fig
@@ -255,7 +255,7 @@ def grid2d_figure(result):
         ax.set_ylabel(axis_label(result, n2))
         ax.set_title(dict(METRICS)[key])
         _legend(ax, loc="best", facecolor="0.85")
-    fig.suptitle(f"{result.summary['plant']}: {n1} x {n2}, case {result.summary['case']}")
+    suptitle(fig, f"{result.summary['plant']}: {n1} x {n2}, case {result.summary['case']}")
     plain_log_ticks(fig)
     fig.tight_layout()
     return fig
@@ -285,7 +285,7 @@ def montecarlo_figure(result):
     sm = result.summary
     ci = sm.get("stable_ci95")
     sub = f"P(stable) = {sm['stable_fraction']:.3f}" + (f", 95 % CI [{ci[0]:.3f}, {ci[1]:.3f}]" if ci else "")
-    fig.suptitle(f"{sm['plant']}: Monte Carlo, {n} samples, case {sm['case']}: {sub}")
+    suptitle(fig, f"{sm['plant']}: Monte Carlo, {n} samples, case {sm['case']}: {sub}")
     plain_log_ticks(fig)
     fig.tight_layout()
     return fig
@@ -332,7 +332,7 @@ def worst_figure(result):
     if w["diverged"]:
         fig.text(0.5, 0.01, f"diverged at t = {t[-1]:.3f} s", ha="center", color="red")
     params = ", ".join(f"{n} = {shown_value(n, v)}" for n, v in w["parameters"].items())
-    fig.suptitle(f"worst sample #{w['index']} ({w['sim_verdict']}): {params}")
+    suptitle(fig, f"worst sample #{w['index']} ({w['sim_verdict']}): {params}")
     plain_log_ticks(fig)
     fig.tight_layout()
     return fig

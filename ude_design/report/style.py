@@ -25,7 +25,7 @@ from matplotlib.backends.backend_svg import FigureCanvasSVG
 from matplotlib.figure import Figure
 
 __all__ = ["DPI", "WIDTH_IN", "RC", "INERT_TEXT", "FORMATS", "figure_style", "new_figure", "save_figure",
-           "check_format", "plain_tick_text", "PlainLogFormatter", "plain_log_ticks"]
+           "check_format", "plain_tick_text", "PlainLogFormatter", "plain_log_ticks", "suptitle"]
 
 #: Resolution of PNG files (dots per inch at the figure's print size).
 DPI = 200
@@ -109,6 +109,24 @@ def plain_log_ticks(fig: Figure) -> None:
                     new = PlainLogFormatter.__new__(PlainLogFormatter)
                     new.__dict__.update(f.__dict__)
                     put(new)
+
+
+def suptitle(fig: Figure, text: str, **kwargs):
+    """``fig.suptitle(text)``, broken into lines at spaces (never inside ``name = value``)
+    where one line would be wider than 96 % of the figure (measured with the figure's
+    renderer at its font size), so a long plant name, case or parameter list is never cut
+    at the edges."""
+    t = fig.suptitle(text, **kwargs)
+    renderer = fig.canvas.get_renderer()
+    room = 0.96 * fig.bbox.width
+    width = t.get_window_extent(renderer).width
+    if width > room and len(text) > 1:
+        import textwrap
+        chars = max(12, int(len(text) * room / width))
+        glued = text.replace(" = ", "\u00a0=\u00a0")     # "name = value" stays on one line
+        lines = textwrap.wrap(glued, chars, break_long_words=False, break_on_hyphens=False)
+        t.set_text("\n".join(lines).replace("\u00a0", " "))
+    return t
 
 
 def check_format(fmt: str) -> str:

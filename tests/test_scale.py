@@ -14,6 +14,7 @@ matrix exponential of the badly scaled sampled loop against 60-digit mpmath.
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 
 import mpmath
@@ -306,3 +307,45 @@ def test_mems_step_equivalence_passes_in_both_units_and_precisions(mems, tmp_pat
             ctl = load_controller(tmp_path / u / prec, cache_dir=tmp_path / "build")
             r = step_equivalence(d, ctl, VerifySettings.from_table({"samples": 2000}, d.plant))
             assert r.passed and r.samples == 2000, (u, prec, r)
+
+
+@pytest.mark.parametrize("unit", ["s", "min"])
+def test_figures_speak_the_plants_time_unit(tanks, unit):
+    """The axes of the pole map, the loop figure and the case figure are in the plant's
+    time unit: rad/min and minutes for the tanks in minutes (they said rad/s and s)."""
+    import warnings
+
+    from ude_design.report.figures import draw_case
+    from ude_design.report.frequency import draw_loop
+    from ude_design.report.polemap import draw_pole_map
+    from ude_design.sim.scenario import scenario_from_table, with_duration
+    from ude_design.sim.simulate import simulate
+
+    d, st = tanks[unit]
+    fig = draw_pole_map(d, st)
+    assert fig.axes[0].get_xlabel() == f"Re s (rad/{unit})"
+    assert fig.axes[0].get_ylabel() == f"Im s (rad/{unit})"
+    fig, _ = draw_loop(d, st, 0)
+    assert {ax.get_xlabel() for ax in fig.axes} >= {f"frequency (rad/{unit})"}
+    assert "rad/s" not in "\n".join(t.get_text() for t in fig.texts) or unit == "s"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = simulate(d, with_duration(scenario_from_table(None, d.plant), 0.5 * (60 if unit == "s" else 1)))
+    fig = draw_case(d, res, "tanks")
+    assert f"time ({unit})" in {ax.get_xlabel() for ax in fig.axes}
+    assert "time (s)" not in {ax.get_xlabel() for ax in fig.axes} or unit == "s"
+
+
+def test_texts_speak_the_plants_time_unit():
+    """The warnings and checks of the tanks in minutes give their times in minutes."""
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        d, st = _design(_tanks("min"))
+    texts = [str(w.message) for w in caught] + [c["message"] for c in st.checks]
+    [sampled] = [t for t in texts if t.startswith("sampled, true plant at T = ")]
+    assert sampled == f"sampled, true plant at T = {0.1 / 60:g} min (zoh) is unstable"
+    [delay] = [c["message"] for c in st.checks if c["name"] == "delay_margin_samples"]
+    assert re.fullmatch(r"delay margin \S+ min \(\S+ samples\) \(>= 2 sample times \(\S+ min\)\)", delay)
+    assert not [t for t in texts if re.search(r"\d s\b", t)]

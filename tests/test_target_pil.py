@@ -188,3 +188,26 @@ def test_perturbed_build_is_caught(fixture, request, tmp_path):
     assert not bad.passed
     assert (bad.max_abs_u_diff > PIL_BOUND * bad.max_abs_u
             or bad.max_abs_dhat_diff > PIL_BOUND * bad.max_abs_dhat)
+
+
+@pytest.mark.slow
+def test_cpu_load_is_in_seconds_whatever_the_plants_time_unit():
+    """The board's clock counts cycles per second: the tanks written in minutes
+    (T = 0.1/60 min) have the load of the tanks in seconds (T = 0.1 s), with the same
+    instructions; it was 60 times too small when the sample time stayed in minutes."""
+    import warnings
+
+    import test_scale as sc
+
+    loads = {}
+    for unit in ("s", "min"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            d, _ = sc._design(sc._tanks(unit))
+            t = pil_verify(d, scenario_from_table(None, d.plant), samples=MIN_SAMPLES).timing
+        assert t.sample_time == pytest.approx(0.1, rel=1e-12)            # seconds, both
+        by_hand = 100.0 * t.cycles_high / (t.clock_hz * 0.1)
+        assert t.cpu_load_percent == pytest.approx(by_hand, rel=1e-12)
+        assert "T = 0.1 s" in t.text()
+        loads[unit] = t.cpu_load_percent
+    assert loads["min"] == pytest.approx(loads["s"], rel=0.05)

@@ -103,6 +103,7 @@ class CompareResult:
     scenarios: tuple
     skipped: tuple
     notes: tuple
+    time_unit: str = "s"          # [plant].time_unit: the unit of T, the rates and delays
 
 
 def parse_rows(text: str | None) -> list:
@@ -291,7 +292,8 @@ def compare(plant: str, *, rows: Sequence[tuple[str, str]] | None = None,
     else:
         notes.append(TIMING_NOTE)
     notes += _same_loops(out_rows)
-    return CompareResult(plant=pf.plant.name, w_o=tuple(w_o), sample_time=base.sample_time,
+    return CompareResult(plant=pf.plant.name, time_unit=pf.plant.time_unit, w_o=tuple(w_o),
+                         sample_time=base.sample_time,
                          rows=tuple(out_rows), scenarios=tuple(scenarios), skipped=tuple(skipped),
                          notes=tuple(notes))
 
@@ -406,10 +408,11 @@ def _insn(d: dict) -> str:
 def result_text(res: CompareResult) -> str:
     """The side-by-side table."""
     head = (f"{'structure':<18} {'tuning':<12} {'max|e| after':>12} {'rms e':>10} {'peak|u|':>9} "
-            f"{'rms d err':>10} {'noise gain':>10} {'GM dB':>7} {'PM deg':>7} {'DM s':>9} "
+            f"{'rms d err':>10} {'noise gain':>10} {'GM dB':>7} {'PM deg':>7} {'DM ' + res.time_unit:>9} "
             f"{'cont GM/PM':>11} {'.text B':>7} {'instr':>6}  verdict")
     lines = [f"{res.plant}: estimators compared at w_o = "
-             + ", ".join(f"{w:.4g}" for w in res.w_o) + f" rad/s, T = {res.sample_time:g} s "
+             + ", ".join(f"{w:.4g}" for w in res.w_o)
+             + f" rad/{res.time_unit}, T = {res.sample_time:g} {res.time_unit} "
              f"(scenarios: {', '.join(s.name for s in res.scenarios)}"
              + (f"; skipped: {', '.join(res.skipped)}" if res.skipped else "") + ")", head]
     for r in res.rows:
@@ -430,10 +433,12 @@ def result_text(res: CompareResult) -> str:
 
 def _markdown(res: CompareResult, figures: list) -> str:
     lines = [f"# {res.plant}: one IOL core, {len(res.rows)} estimators", "",
-             f"Nominal estimator bandwidth w_o = {', '.join(f'{w:.4g}' for w in res.w_o)} rad/s; "
-             f"sample time {res.sample_time:g} s; the same outer loop for every row.", "",
+             f"Nominal estimator bandwidth w_o = {', '.join(f'{w:.4g}' for w in res.w_o)} "
+             f"rad/{res.time_unit}; sample time {res.sample_time:g} {res.time_unit}; the same outer "
+             "loop for every row.", "",
              "| structure | tuning | max abs error after transient | RMS error | peak abs u | "
-             "RMS(d - d_hat) | noise gain | gain margin (dB) | phase margin (deg) | delay margin (s) | "
+             "RMS(d - d_hat) | noise gain | gain margin (dB) | phase margin (deg) | "
+             f"delay margin ({res.time_unit}) | "
              "continuous loop: gain / phase margin | .text (B, M4F) | instructions per step | verdict |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in res.rows:

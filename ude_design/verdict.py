@@ -223,7 +223,8 @@ def run_verdict(design, stability, *, host=None, target=None, target_diverged: b
                 fail.append(f"case {name}: expected unstable, simulated {met['verdict']}")
             continue
         if unstable:
-            where = f" (diverged at t = {met['diverged_at_s']:.3g} s)" if met.get("diverged_at_s") else ""
+            where = (f" (diverged at t = {met['diverged_at_s']:.3g} {design.plant.time_unit})"
+                     if met.get("diverged_at_s") else "")
             text = f"case {name}: the simulation is unstable{where}"
             if linear_stable:
                 others = [SET_LABELS[k] for k in VERDICT_SETS

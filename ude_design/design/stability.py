@@ -1082,10 +1082,11 @@ def _checks(design, margins: dict, eigs) -> list:
         f"phase margin {'inf' if v is None else f'{_beside(v, lim)} deg'}", f"{lim:g} deg")
     v = margins.get("delay_s")
     T = design.sample_time
+    tu = design.plant.time_unit
     k = th["delay_margin_samples"]
     add("delay_margin_samples", None if v is None else v / T, k, v is None or v >= k * T,
-        f"delay margin {'inf' if v is None else f'{v:.3g} s ({_beside(v / T, k)} samples)'}",
-        f"{k:g} sample times ({k * T:.3g} s)")
+        f"delay margin {'inf' if v is None else f'{v:.3g} {tu} ({_beside(v / T, k)} samples)'}",
+        f"{k:g} sample times ({k * T:.3g} {tu})")
     damp = [(-z.real / abs(z), z) for z in eigs if abs(z) > 0 and abs(z.imag) > 1e-9 * abs(z)]
     zmin, zw = min(damp, key=lambda p: p[0]) if damp else (1.0, None)
     lim = th["min_damping"]
@@ -1313,7 +1314,7 @@ def analyze_stability(design: Design) -> Stability:
         else:
             notes.append("recommended sample time: not defined (no continuous-time loop to match); "
                          "the largest stable sample time of the sampled loop is "
-                         f"{max_T[design.discretization]:.4g} s")
+                         f"{max_T[design.discretization]:.4g} {design.plant.time_unit}")
     else:
         max_T = {m: _max_stable_T(ctrl_nom, p_nom, m, stable["implemented_nominal_plant"],
                                   delay=dly)
@@ -1355,10 +1356,11 @@ def analyze_stability(design: Design) -> Stability:
         if stable[key] is False:
             label = SET_LABELS[key]
             if key.startswith("discrete"):
-                label += f" at T = {T:g} s ({design.discretization})"
+                label += f" at T = {T:g} {design.plant.time_unit} ({design.discretization})"
             warn.append(f"{label} is unstable")
     if rec is not None and T > rec * (1 + 1e-12):
-        notes.append(f"the sample time {T:g} s is above the recommended {rec:g} s")
+        tu = design.plant.time_unit
+        notes.append(f"the sample time {T:g} {tu} is above the recommended {rec:g} {tu}")
     # the headline margins and the checks are the sampled loop's (its method, form and
     # delay, broken at the plant input); the continuous loop's are shown beside them
     s_ok = bool(stable["discrete_nominal_plant"])

@@ -33,13 +33,16 @@ import sympy as sp
 from ..errors import NotAffineError, PlantError
 from ..inert import check_label
 
-__all__ = ["Plant", "make_plant", "TIME", "TIME_UNITS", "RESERVED_NAMES", "NAME_PATTERN", "NAME_MAX_LENGTH",
+__all__ = ["Plant", "make_plant", "TIME", "TIME_UNITS", "SECONDS_PER_UNIT", "RESERVED_NAMES", "NAME_PATTERN", "NAME_MAX_LENGTH",
            "SYMBOL_MAX_LENGTH", "C_RESERVED_NAMES", "check_plant_name", "to_number_expr"]
 
 #: The time symbol ``t`` shared by every plant.
 TIME = sp.Symbol("t", real=True)
-#: The units ``t`` may be written in (``[plant].time_unit``; a label).
+#: The units ``t`` may be written in (``[plant].time_unit``).
 TIME_UNITS = ("s", "ms", "us", "min", "h")
+#: Seconds in one of each :data:`TIME_UNITS`: what the board's clock (cycles per second)
+#: and a CPU load need; every other number stays in the plant's own unit.
+SECONDS_PER_UNIT = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "min": 60.0, "h": 3600.0}
 
 #: A plant name becomes a C prefix and a folder name (matched whole: ``fullmatch``).
 NAME_PATTERN = re.compile(r"[a-z][a-z0-9_]*")
@@ -258,7 +261,8 @@ class Plant:
         (``[plant.scales]``): the numerics measure "zero" and "equal" against them
         (:mod:`ude_design.model.scales`).
     time_unit : {"s", "ms", "us", "min", "h"}
-        The unit of ``t`` the model is written in; a label (default ``"s"``).
+        The unit of ``t`` the model is written in (default ``"s"``): the labels of every
+        time and rate, and :meth:`seconds` for a board's clock.
     f, g : tuple
         The split of ``F`` with symbolic parameters: ``f`` has n entries, ``g``
         is n rows of m entries.
@@ -443,6 +447,10 @@ class Plant:
     def time_varying(self) -> bool:
         """Whether the real plant depends on ``t`` (through its dynamics or true values)."""
         return any(F.has(TIME) for F in self.dynamics) or any(v.has(TIME) for v in self.true_values)
+
+    def seconds(self, t: float) -> float:
+        """``t`` in the plant's :attr:`time_unit`, in seconds (:data:`SECONDS_PER_UNIT`)."""
+        return float(t) * SECONDS_PER_UNIT[self.time_unit]
 
     def unit(self, name: str) -> str:
         """Unit text of a symbol or output (empty when not given)."""

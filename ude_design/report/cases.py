@@ -177,7 +177,7 @@ def _num(v, digits=4) -> str:
 def metrics_table(outcomes) -> list[str]:
     """Markdown rows of the case metrics (one row per outcome)."""
     lines = ["| case | structure | max abs error after transient (window) | RMS error | peak abs u "
-             "| RMS(d - d_hat), t > 0.5 s | verdict |",
+             "| RMS(d - d_hat) after transient | verdict |",
              "|---|---|---|---|---|---|---|"]
     for o in outcomes:
         m = o.metrics
@@ -188,7 +188,9 @@ def metrics_table(outcomes) -> list[str]:
         lines.append(
             f"| {m['case']} | {m['structure']} | {_num(err)}{deg}, {m['window']} | "
             f"{_num(m['rms_error'])} | {_num(m['peak_abs_u'])} | {_num(m['rms_d_error'])} | "
-            f"{m['verdict']}" + (f" (diverged at {m['diverged_at_s']:.3g} s)" if m['diverged_at_s'] else "")
+            f"{m['verdict']}" + (f" (diverged at {m['diverged_at_s']:.3g} "
+                                 f"{o.design.plant.time_unit if o.design is not None else 's'})"
+                                 if m['diverged_at_s'] else "")
             + " |")
     return lines
 

@@ -19,7 +19,7 @@ import numpy as np
 
 from matplotlib.lines import Line2D
 
-from .figures import output_unit, with_unit
+from .figures import _per_s, output_unit, with_unit
 from .style import WIDTH_IN, figure_style, new_figure, save_figure, suptitle
 
 __all__ = ["compare_figure", "draw_compare", "RUN_STYLES", "run_style"]
@@ -46,12 +46,6 @@ def _marks(i: int, n: int, c: int = 0, runs: int = 1) -> dict:
     step = max(1, n // 12)
     return {"marker": _MARKERS[i % len(_MARKERS)], "markevery": (c * step // max(1, runs), step),
             "markersize": 3.5}
-
-
-def _per_s(unit: str, power: int) -> str:
-    if not unit:
-        return ""
-    return f"{unit}/s" if power == 1 else f"{unit}/s^{power}"
 
 
 def draw_compare(runs, title: str):
@@ -103,7 +97,7 @@ def draw_compare(runs, title: str):
                 for ax in axes:
                     ax.axvline(res.t[n - 1], color=style["color"], lw=0.8, alpha=0.6)
             handles.append(Line2D([], [], **style,
-                                  label=label + (f" (diverged at {res.t[n - 1]:.3g} s)"
+                                  label=label + (f" (diverged at {res.t[n - 1]:.3g} {plant.time_unit})"
                                                  if res.diverged and n else "")))
         outs, ins = [str(x) for x in plant.output_names], [str(u) for u in plant.inputs]
         if max(len(outs), len(ins)) > 1:
@@ -118,9 +112,9 @@ def draw_compare(runs, title: str):
         axes[1].set_ylabel(with_unit(", ".join(str(u) for u in plant.inputs),
                                      plant.unit(str(plant.inputs[0])) if plant.m == 1 else ""))
         axes[1].set_title("(b) control")
-        axes[2].set_ylabel(with_unit("d - d_hat", _per_s(unit, lams[0]) if plant.m == 1 else ""))
+        axes[2].set_ylabel(with_unit("d - d_hat", _per_s(unit, lams[0], plant.time_unit) if plant.m == 1 else ""))
         axes[2].set_title("(c) estimation error of d")
-        axes[2].set_xlabel("t (s)")
+        axes[2].set_xlabel(f"t ({plant.time_unit})")
         for ax, b in zip(axes, bounded):
             if b > 0 and any(r.diverged for _, _, r in runs):
                 ax.set_ylim(-1.2 * b, 1.2 * b)     # a diverged run does not hide the others

@@ -67,10 +67,11 @@ def with_unit(label: str, unit: str) -> str:
     return f"{label} ({unit})" if unit else label
 
 
-def _per_s(unit: str, power: int) -> str:
+def _per_s(unit: str, power: int, time_unit: str = "s") -> str:
+    """``unit`` per ``time_unit`` to the ``power`` (``rad/s``, ``m/min^2``)."""
     if not unit:
         return ""
-    return f"{unit}/s" if power == 1 else f"{unit}/s^{power}"
+    return f"{unit}/{time_unit}" if power == 1 else f"{unit}/{time_unit}^{power}"
 
 
 def _true_rates(design, res):
@@ -161,7 +162,7 @@ def draw_case(design, res, title: str):
                     if est is not None:
                         kind = "estimated" if design.uses_observer else "measured"
                         b.plot(t, est[:n:k], "--", label=f"{rname}{kind}")
-                    b.set_ylabel(with_unit(f"{name}'", _per_s(unit, 1)))
+                    b.set_ylabel(with_unit(f"{name}'", _per_s(unit, 1, plant.time_unit)))
                 else:
                     b.set_axis_off()
                     b.text(0.5, 0.5, f"{name}: relative degree 1,\nno rate to show",
@@ -176,21 +177,21 @@ def draw_case(design, res, title: str):
             d.plot(t, res.d[:n:k, i], label=f"{dname} actual" if siso else "actual")
             if design.estimates_d:
                 d.plot(t, res.d_hat[:n:k, i], "--", label=f"{dname} estimated" if siso else "estimated")
-            d.set_ylabel(with_unit(dname, _per_s(unit, lam)))
+            d.set_ylabel(with_unit(dname, _per_s(unit, lam, plant.time_unit)))
             for p, axis in ax.items():
                 if siso or i == 0:
                     axis.set_title(titles[p])
                 if axis.get_legend_handles_labels()[0]:
                     axis.legend(loc="best", **({} if siso else {"fontsize": 7.5, "handlelength": 1.6}))
         for axis in bottom[0]:
-            axis.set_xlabel("time (s)")
+            axis.set_xlabel(f"time ({plant.time_unit})")
             if not axis.axison:          # a note in the last row: label the axis above it
                 above = next((r[1] for r in reversed(rows) if r[1].axison), None)
                 if above is not None:
                     above.tick_params(labelbottom=True)
-                    above.set_xlabel("time (s)")
+                    above.set_xlabel(f"time ({plant.time_unit})")
         if res.diverged:
-            fig.text(0.5, 0.005, f"diverged at t = {res.t[n - 1]:.3f} s", ha="center",
+            fig.text(0.5, 0.005, f"diverged at t = {res.t[n - 1]:.3f} {plant.time_unit}", ha="center",
                      va="bottom", color="red")
         suptitle(fig, title)
         with warnings.catch_warnings():

@@ -518,7 +518,7 @@ def draw_loop(design, stability, j: int):
                        label="pi/T" if ax is ax_mag else None)
         ax_mag.set_ylabel("|L| (dB)")
         ax_ph.set_ylabel("phase of L (deg)")
-        ax_ph.set_xlabel("frequency (rad/s)")
+        ax_ph.set_xlabel(f"frequency (rad/{plant.time_unit})")
         ax_mag.tick_params(labelbottom=False)
         ax_mag.set_xlabel("")
         ax_mag.legend(loc="lower left", fontsize=7)
@@ -556,7 +556,7 @@ def draw_loop(design, stability, j: int):
         if marked and mg.peak_inside:
             ax_s.plot([wms], [20 * math.log10(ms)], "o", color="C3", ms=5, label="peak |S|")
         ax_s.axhline(0.0, color="black", lw=0.7)
-        ax_s.set_xlabel("frequency (rad/s)")
+        ax_s.set_xlabel(f"frequency (rad/{plant.time_unit})")
         ax_s.set_ylabel("|S|, |T| (dB)")
         ax_s.set_xlim(w[0], w[-1])
         lo = max(-60.0, float(np.min(20 * np.log10(np.abs(S)))) - 5.0)

@@ -150,7 +150,7 @@ def _slow_group(points, cut: float) -> list:
     return slow
 
 
-def _s_panel(ax, sets, requested, zeta, arrows, limits, first: bool):
+def _s_panel(ax, sets, requested, zeta, arrows, limits, first: bool, time_unit: str = "s"):
     (xlo, xhi), (ylo, yhi) = limits
     reach = 4.0 * max(abs(xlo), abs(xhi), abs(ylo), abs(yhi))
     ax.axvspan(0.0, reach, color="red", alpha=0.08, lw=0,
@@ -172,8 +172,8 @@ def _s_panel(ax, sets, requested, zeta, arrows, limits, first: bool):
         ann.arrow_patch.set_clip_path(ax.patch)   # an arrow from outside stays in its panel
     ax.set_xlim(xlo, xhi)
     ax.set_ylim(ylo, yhi)
-    ax.set_xlabel("Re s (rad/s)")
-    ax.set_ylabel("Im s (rad/s)")
+    ax.set_xlabel(f"Re s (rad/{time_unit})")
+    ax.set_ylabel(f"Im s (rad/{time_unit})")
 
 
 def draw_pole_map(design, stability):
@@ -213,11 +213,12 @@ def draw_pole_map(design, stability):
         # single panel's legend was cut off at both sides)
         fig = new_figure(height, WIDTH_IN)
         axes = fig.subplots(1, 2) if zoom else [fig.subplots(1, 1)]
-        _s_panel(axes[0], sets, req, zeta, arrows, _limits(points), True)
+        tu = design.plant.time_unit
+        _s_panel(axes[0], sets, req, zeta, arrows, _limits(points), True, tu)
         axes[0].set_title("all eigenvalues")
         if zoom:
-            _s_panel(axes[1], sets, req, zeta, arrows, _limits(slow), False)
-            axes[1].set_title(f"the slow ones (|s| <= {max(abs(z) for z in slow):.3g} rad/s)")
+            _s_panel(axes[1], sets, req, zeta, arrows, _limits(slow), False, tu)
+            axes[1].set_title(f"the slow ones (|s| <= {max(abs(z) for z in slow):.3g} rad/{tu})")
         # the least-damped pair of the verdict set, when under the threshold
         cplx = [z for z in _verdict_set(sets) if z.imag > 1e-9 * max(1.0, abs(z))]
         if cplx:

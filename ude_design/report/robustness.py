@@ -50,8 +50,9 @@ def _plant_units(result) -> tuple:
 def axis_label(result, name: str) -> str:
     """``name (unit)`` for a varied quantity."""
     plant, out_unit, _ = _plant_units(result)
-    units = {"b_ratio": "", "delay": "s", "noise": out_unit, "resolution": out_unit, "tau": "s",
-             "observer_bandwidth": "rad/s", "sample_time": "s"}
+    tu = plant.time_unit
+    units = {"b_ratio": "", "delay": tu, "noise": out_unit, "resolution": out_unit, "tau": tu,
+             "observer_bandwidth": f"rad/{tu}", "sample_time": tu}
     unit = units.get(name, plant.unit(name))
     text = {"b_ratio": "b_ratio (true input gain / b0)"}.get(name, name)
     return f"{text} ({unit})" if unit else text
@@ -313,12 +314,12 @@ def worst_figure(result):
             if w["rate_estimates"][i] is not None:
                 b.plot(t[::k], w["rate_estimates"][i][::k], "--", label=f"{name}' {kind}")
                 shown[0] = True
-        b.set_ylabel(f"{name}' ({unit}/s)" if unit else f"{name}'")
+        b.set_ylabel(f"{name}' ({unit}/{plant.time_unit})" if unit else f"{name}'")
         d.plot(t[::k], w["d"][::k, i], label="d actual")
         if info.estimates_d:
             d.plot(t[::k], w["d_hat"][::k, i], "--", label="d estimated")
         lam = result.prepared.base.design.analysis.relative_degree[i]
-        d.set_ylabel(f"d ({unit}/s^{lam})" if unit else "d")
+        d.set_ylabel(f"d ({unit}/{plant.time_unit}^{lam})" if unit else "d")
     for j, u in enumerate(plant.inputs):
         unit = plant.unit(str(u))
         c.plot(t[::k], w["u"][::k, j], label=str(u))
@@ -328,9 +329,10 @@ def worst_figure(result):
         ax.grid(True, alpha=0.3)
         _legend(ax, loc="best")
     for ax in (c, d):
-        ax.set_xlabel("time (s)")
+        ax.set_xlabel(f"time ({plant.time_unit})")
     if w["diverged"]:
-        fig.text(0.5, 0.01, f"diverged at t = {t[-1]:.3f} s", ha="center", color="red")
+        fig.text(0.5, 0.01, f"diverged at t = {t[-1]:.3f} {plant.time_unit}", ha="center",
+                 color="red")
     params = ", ".join(f"{n} = {shown_value(n, v)}" for n, v in w["parameters"].items())
     suptitle(fig, f"worst sample #{w['index']} ({w['sim_verdict']}): {params}")
     plain_log_ticks(fig)
@@ -364,6 +366,7 @@ def answer_lines(result) -> list:
     sm = result.summary
     a = sm["answers"]
     T = sm["sample_time"]
+    tu = result.prepared.pf.plant.time_unit
     lines = [f"The b_ratio and delay answers are for the case's own plant ({sm['case']}, the table's "
              "fixed effects applied), each scanned alone.", ""]
     br = a.get("b_ratio", {})
@@ -372,7 +375,7 @@ def answer_lines(result) -> list:
                 if br.get("continuous_defined", True)
                 else f"continuous loop not defined ({sm['structure']} is discrete-time)")
         lines.append(f"- **b_ratio interval of stability** (true input gain over b0): linear, {cont}"
-                     f"; with the sampled loop at T = {T:g} s "
+                     f"; with the sampled loop at T = {T:g} {tu} "
                      f"{_interval(br['linear'], br.get('linear_grid_edge'))}; simulated "
                      f"{_interval(br['simulated'], br.get('simulated_grid_edge'))} (converged or "
                      "bounded, grid points).")
@@ -381,11 +384,11 @@ def answer_lines(result) -> list:
     dl = a["delay"]
     lin = "unstable without delay" if dl["linear_s"] is None and dl["first_unstable_samples"] == 0 \
         else ("no limit found up to 1000 samples" if dl["linear_s"] is None else
-              f"{dl['linear_s']:.4g} s ({dl['linear_samples']} samples; {dl['first_unstable_samples']} "
+              f"{dl['linear_s']:.4g} {tu} ({dl['linear_samples']} samples; {dl['first_unstable_samples']} "
               "samples are unstable)")
     sim = "n/a" if dl["simulated_s"] is None else (
-        f">= {dl['simulated_s']:.4g} s (grid edge)" if dl.get("simulated_grid_edge")
-        else f"{dl['simulated_s']:.4g} s")
+        f">= {dl['simulated_s']:.4g} {tu} (grid edge)" if dl.get("simulated_grid_edge")
+        else f"{dl['simulated_s']:.4g} {tu}")
     lines.append(f"- **largest delay of u**: linear (whole samples, z^-k) {lin}; simulated "
                  f"(quarter-sample grid) {sim}.")
     sp = a.get("stable_probability")
@@ -433,9 +436,10 @@ def write_report(result, out_dir: str | Path | None = None) -> list:
 
     dis = sm["disagreements"]
     q = sm["quantiles"]
+    tu = result.prepared.pf.plant.time_unit
     lines = [f"# Robustness of {name} ({sm['structure']}), case {sm['case']}", "",
              f"{sm['samples']} samples ({sm['kind'].replace('_', ' ')}, seed {sm['seed']}); "
-             f"{sm['duration']:g} s simulations at T = {sm['sample_time']:g} s with the generated C "
+             f"{sm['duration']:g} {tu} simulations at T = {sm['sample_time']:g} {tu} with the generated C "
              "in the loop.", ""]
     if sm["distributions"]:
         lines.append("Drawn per sample: " + "; ".join(

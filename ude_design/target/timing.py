@@ -283,6 +283,8 @@ class StepTiming:
         ``step.mean x cpi_low`` and ``step.max x cpi_high``.
     clock_hz : float
     sample_time : float
+        Seconds (the plant's sample time converted from its ``time_unit``: the clock
+        counts cycles per second).
     mix : dict
         Executed instructions of the traced steps per class.
     fault_step : tuple of int

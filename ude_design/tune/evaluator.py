@@ -292,7 +292,8 @@ class Evaluator:
             if met["verdict"] == "unstable" or v is None:
                 v = math.inf
                 at = met.get("diverged_at_s")
-                bad = bad or (sc.name + (f" (diverged at t = {at:.3g} s of {sc.duration:g} s)"
+                tu = design.plant.time_unit
+                bad = bad or (sc.name + (f" (diverged at t = {at:.3g} {tu} of {sc.duration:g} {tu})"
                                          if at is not None else " (its error grows)"))
             out[sc.name] = v
             worst = max(worst, v)

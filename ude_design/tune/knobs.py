@@ -192,13 +192,14 @@ def knob_space(design, table, settings) -> KnobSpace:
 
     def ch(i):
         return None if m == 1 else i
+    tu = design.plant.time_unit          # [plant].time_unit: the knobs' times and rates in it
     obs_t = base.get("observer")
     tables = obs_t if isinstance(obs_t, list) else [obs_t] * m
     if st.discrete_native and design.discretization != "exact":
         # a discrete-time scheme by definition (time-delay control): its knob is T
         kind = "tdc"
         T = design.sample_time
-        cont.append(Knob("sample_time", None, T, *_bounds(T, 10.0), unit="s"))
+        cont.append(Knob("sample_time", None, T, *_bounds(T, 10.0), unit=tu))
     elif st.observer and "implemented_poles" in st.observer_keys and \
             (design.default_observer or any(isinstance(t, dict) and "implemented_poles" in t
                                              for t in tables)):
@@ -222,12 +223,12 @@ def knob_space(design, table, settings) -> KnobSpace:
                 two = sorted(req, key=lambda z: abs(z.imag), reverse=True)[:2]
                 zeta = float(min(max(-(two[0] + two[1]).real / (2.0 * w), DAMPING_BOUNDS[0]),
                                  DAMPING_BOUNDS[1]))
-                cont.append(Knob("observer_bandwidth", ch(i), w, *_bounds(w), unit="rad/s"))
+                cont.append(Knob("observer_bandwidth", ch(i), w, *_bounds(w), unit=f"rad/{tu}"))
                 cont.append(Knob("observer_damping", ch(i), zeta, *DAMPING_BOUNDS, scale="linear"))
             else:
-                cont.append(Knob("observer_bandwidth", ch(i), w, *_bounds(w), unit="rad/s"))
+                cont.append(Knob("observer_bandwidth", ch(i), w, *_bounds(w), unit=f"rad/{tu}"))
             tau = float(design.tau[i])
-            cont.append(Knob("tau", ch(i), tau, *_bounds(tau), unit="s"))
+            cont.append(Knob("tau", ch(i), tau, *_bounds(tau), unit=tu))
         elif kind in ("implemented", "eso"):
             poles = [complex(p) for p in design.observer_requested[i]]
             mags = np.abs(poles)
@@ -236,11 +237,11 @@ def knob_space(design, table, settings) -> KnobSpace:
             if len(mags) > 1 and np.all(np.abs([p.imag for p in poles]) < 1e-12 * w):
                 r = float((mags.max() / mags.min()) ** (1.0 / (len(mags) - 1)))
             r = min(max(r, SPREAD_BOUNDS[0]), SPREAD_BOUNDS[1])
-            cont.append(Knob("bandwidth", ch(i), w, *_bounds(w), unit="rad/s"))
+            cont.append(Knob("bandwidth", ch(i), w, *_bounds(w), unit=f"rad/{tu}"))
             cont.append(Knob("spread", ch(i), r, *SPREAD_BOUNDS, scale="linear"))
         elif kind == "filter":
             tau = float(design.tau[i])
-            cont.append(Knob("tau", ch(i), tau, *_bounds(tau), unit="s"))
+            cont.append(Knob("tau", ch(i), tau, *_bounds(tau), unit=tu))
             order = int(design.order[i])
             cat.append(Knob("order", ch(i), order, scale="choice",
                             choices=tuple(sorted({1, 2, order}))))
@@ -250,7 +251,7 @@ def knob_space(design, table, settings) -> KnobSpace:
                             "already (tune searches it); remove the list")
         choices = tuple(dict.fromkeys((design.sample_time,) + tuple(settings.sample_times)))
         cat.append(Knob("sample_time", None, design.sample_time, scale="choice", choices=choices,
-                        unit="s"))
+                        unit=tu))
     if settings.discretizations:
         if kind == "tdc" and any(d != "euler" for d in settings.discretizations):
             raise TuneError(f"[tune].discretizations: {name} is Euler by definition; "

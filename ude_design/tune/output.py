@@ -224,14 +224,14 @@ def _merged(old: dict, new: dict) -> dict:
 
 
 # ---------------------------------------------------------------- text
-def _m(margins) -> str:
+def _m(margins, time_unit: str = "s") -> str:
     if not margins:
         return "unstable: margins are not defined"
     g = margins.get("gain_db")
     p = margins.get("phase_deg")
     d = margins.get("delay_s")
     return (f"gain {'inf' if g is None else f'{g:.3g} dB'}, phase "
-            f"{'inf' if p is None else f'{p:.3g} deg'}, delay {'inf' if d is None else f'{d:.3g} s'}")
+            f"{'inf' if p is None else f'{p:.3g} deg'}, delay {'inf' if d is None else f'{d:.3g} {time_unit}'}")
 
 
 def _num(v, fmt=".4g") -> str:
@@ -248,9 +248,10 @@ def result_text(r) -> str:
     lines.append(design_table_text(r.design))
     lines.append("")
     rows = [("", "before", "after"),
-            ("sampled margins", _m(b["margins"]), _m(a["margins"])),
-            ("continuous margins", _m(b["margins_continuous"]) if b["margins_continuous"] else "-",
-             _m(a["margins_continuous"]) if a["margins_continuous"] else "-"),
+            ("sampled margins", _m(b["margins"], r.time_unit), _m(a["margins"], r.time_unit)),
+            ("continuous margins",
+             _m(b["margins_continuous"], r.time_unit) if b["margins_continuous"] else "-",
+             _m(a["margins_continuous"], r.time_unit) if a["margins_continuous"] else "-"),
             ("noise gain (sampled)", _num(b["noise_gain"]), _num(a["noise_gain"])),
             ("tracking (max |e| after the transient)", _num(b["tracking"]), _num(a["tracking"])),
             ("linear verdict", b["linear_verdict"], a["linear_verdict"])]

@@ -78,6 +78,8 @@ class TuneResult:
     notes : tuple of str
     points : tuple
         ``(tracking, noise gain, phase margin, feasible)`` of every simulated candidate.
+    time_unit : str
+        The plant's ``[plant].time_unit``: the unit of its times and rates.
 
     Raises
     ------
@@ -102,6 +104,7 @@ class TuneResult:
     noise_gain_max: float
     notes: tuple = ()
     points: tuple = field(default=(), repr=False)    # every judged candidate, for the figure
+    time_unit: str = "s"
 
     def to_dict(self) -> dict:
         """The ``--json`` object (``docs/tune.md``); inf and NaN (a diverged case's
@@ -160,7 +163,7 @@ def _cpu(design, scenario, budget: CpuBudget, cache: dict, key) -> dict:
             warnings.simplefilter("ignore")
             t = cache[key] = pil_verify(design, scenario, samples=64, board=budget.board,
                                         clock_hz=budget.clock_hz).timing
-    load = 100.0 * t.cycles_high / (t.clock_hz * design.sample_time)
+    load = 100.0 * t.cycles_high / (t.clock_hz * design.plant.seconds(design.sample_time))
     return {"board": t.board, "instructions_per_step_max": int(t.step["max"]),
             "cycles_high": float(t.cycles_high), "clock_hz": float(t.clock_hz),
             "cpu_load_percent": load, "source": "instruction count measured by the PIL replay "
@@ -425,7 +428,8 @@ def tune(plant: str | Path, *, goal: str | None = None, structure: str | None = 
         design=chosen.table, start_design=table, feasible=not binding, binding=tuple(binding),
         before=before, after=after, front=tuple(front), evaluations=evaluator.count,
         simulations=evaluator.simulations, seconds=time.monotonic() - t0,
-        noise_gain_max=float(cap), notes=tuple(notes) + space.notes, points=points)
+        noise_gain_max=float(cap), notes=tuple(notes) + space.notes, points=points,
+        time_unit=pf.plant.time_unit)
 
 
 #: :func:`tune` under the name ``ude_design`` exports (``ude_design.tune`` is the subpackage).

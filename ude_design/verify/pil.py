@@ -341,7 +341,10 @@ def pil_verify(design: Design, scenario: Scenario, *, float_lib_dir: str | Path 
                                np.vstack([host.ref[:k], f_ref]), nu=m, ny=m, dtype=dtype, board=b)
     counts = instruction_counts(res, b)
     _check_trace(counts, traced, k, b.name)
-    timing = estimate(counts, traced, board=b, precision=precision, samples=n, sample_time=T,
+    # the board's clock counts cycles per second: the sample time in seconds, whatever
+    # the plant's time unit
+    timing = estimate(counts, traced, board=b, precision=precision, samples=n,
+                      sample_time=design.plant.seconds(T),
                       clock_hz=clock_hz, rc=res.rc)
     u_t, dh_t, rc_t = res.u[:n], res.d_hat[:n], res.rc[:n]
     ref_u, ref_dh = host_replay if host_replay is not None else (host.u[:n], host.d_hat[:n])

@@ -349,3 +349,24 @@ def test_texts_speak_the_plants_time_unit():
     [delay] = [c["message"] for c in st.checks if c["name"] == "delay_margin_samples"]
     assert re.fullmatch(r"delay margin \S+ min \(\S+ samples\) \(>= 2 sample times \(\S+ min\)\)", delay)
     assert not [t for t in texts if re.search(r"\d s\b", t)]
+
+
+def test_refusals_name_the_plants_time_unit(tanks):
+    """A run too long to simulate and a sample time out of range are refused in minutes
+    for the tanks in minutes (the messages said seconds)."""
+    from ude_design.design import limits
+    from ude_design.errors import SimulationError
+    from ude_design.sim.scenario import scenario_from_table, with_duration
+    from ude_design.sim.simulate import simulate
+
+    d, _ = tanks["min"]
+    T = d.sample_time
+    too_long = with_duration(scenario_from_table(None, d.plant), 2 * limits.MAX_SIMULATION_SAMPLES * T)
+    with pytest.raises(SimulationError) as e:
+        simulate(d, too_long)
+    msg = str(e.value)
+    assert f" min is {2 * limits.MAX_SIMULATION_SAMPLES:.3g} samples of {T:g} min" in msg
+    doc = _tanks("min")
+    doc["design"]["sample_time"] = 1e9
+    with pytest.raises(UdeDesignError, match=r"\[design\]\.sample_time = 1e\+09 min is outside"):
+        _design(doc)

@@ -538,7 +538,7 @@ def _check_duration(plant, duration: float, overrides: dict) -> None:
     from .pipeline import design_of
 
     d = design_of(load_plant_file(plant), **overrides)
-    check_sample_count(duration, d.sample_time, "--duration", SimulationError)
+    check_sample_count(duration, d.sample_time, "--duration", SimulationError, d.plant.time_unit)
 
 
 def _cmd_report(args) -> int:

@@ -231,8 +231,8 @@ def discrete_step(controller, T: float, method: str) -> DiscreteStep:
         # a discrete-native controller (iol_tdc): its map itself; its sdot = (x_next - s)/T
         # is that map under forward Euler at this T, the only method it accepts
         if method not in ("euler", "exact") or float(T) != float(c.sample_time):
-            raise DesignError(f"{c.structure} is defined in discrete time at T = {c.sample_time:g} s "
-                              f"(its own map); asked for {method} at T = {float(T):g} s")
+            raise DesignError(f"{c.structure} is defined in discrete time at T = {c.sample_time:g} "
+                              f"(its own map); asked for {method} at T = {float(T):g}")
         x_next = list(c.x_next)
     elif method in ("euler", "exact"):
         x_next = [c.s[i] + Tq * c.sdot[i] for i in range(n)]

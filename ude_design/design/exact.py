@@ -161,7 +161,7 @@ def _check_aliasing(a_bar, T: float, where: str, what: str) -> None:
             if k != 0 and abs(d - 2j * math.pi * k) < 1e-6:
                 fa, fb = (f"{complex(z).real:.6g}{complex(z).imag:+.6g}j" for z in (modes[a], modes[b]))
                 raise DesignError(
-                    f"{where}: at T = {T:g} s the sampled {what} is not observable (nor the "
+                    f"{where}: at T = {T:g} the sampled {what} is not observable (nor the "
                     f"input controllable): the modes {fa} and {fb} alias ((s1 - s2) T = 2 pi j "
                     f"{k}, a mode with omega T = k pi); choose another sample time")
 
@@ -250,7 +250,7 @@ def channel_design(a_bar, T: float, *, outer=None, kind: str = "outer", form: st
     except DesignError as exc:
         if str(exc).startswith(where):
             raise
-        raise DesignError(f"{where}: at T = {T:g} s {exc}") from None
+        raise DesignError(f"{where}: at T = {T:g} {exc}") from None
 
 
 def _channel_design(a_bar, T, *, outer, kind, form, observer, tau, order, numeric, where):
@@ -273,7 +273,7 @@ def _channel_design(a_bar, T, *, outer, kind, form, observer, tau, order, numeri
                 beta = 1 - L[lam] / L[lam - 1] * c if L[lam - 1] != 0 else mpmath.mpf(-1)
                 if not 0 < beta < 1:
                     raise DesignError(
-                        f"{where}.implemented_poles: at T = {T:g} s the placed estimator has no "
+                        f"{where}.implemented_poles: at T = {T:g} the placed estimator has no "
                         f"UDE filter pole inside (0, 1) (exp(-T/tau) = {float(beta):.4g}): no tau "
                         "realises it; choose other poles or the ESO (observer_iol_eso)")
                 out["tau"] = -_mpf(T) / mpmath.log(beta)

@@ -56,8 +56,9 @@ POLE_SHIFT_LIMIT = 0.1
 MAX_SIMULATION_SAMPLES = 10_000_000
 
 
-def check_sample_count(duration: float, T: float, what: str, error=DesignError) -> int:
-    """The number of samples of a run of ``duration`` seconds, refused beyond the limit.
+def check_sample_count(duration: float, T: float, what: str, error=DesignError,
+                       unit: str = "s") -> int:
+    """The number of samples of a run of ``duration``, refused beyond the limit.
 
     Parameters
     ----------
@@ -69,6 +70,8 @@ def check_sample_count(duration: float, T: float, what: str, error=DesignError) 
         What sets the duration (``"--duration"``, ``"[simulation].duration"``), for messages.
     error : type, default DesignError
         The :class:`~ude_design.errors.UdeDesignError` subclass to raise.
+    unit : str
+        The plant's time unit, for messages (``duration`` and ``T`` are in it).
 
     Returns
     -------
@@ -82,17 +85,18 @@ def check_sample_count(duration: float, T: float, what: str, error=DesignError) 
         :data:`MAX_SIMULATION_SAMPLES` samples; checked before anything is allocated.
     """
     if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
-        raise error(f"{what} must be a positive number of seconds, got {duration!r}")
+        raise error(f"{what} must be a positive time ({unit}), got {duration!r}")
     n = duration / T
     if not n <= MAX_SIMULATION_SAMPLES:
-        raise error(f"{what} = {duration:g} s is {n:.3g} samples of {T:g} s; at most "
-                    f"{MAX_SIMULATION_SAMPLES:.0e} samples ({MAX_SIMULATION_SAMPLES * T:g} s) are "
-                    "simulated")
+        raise error(f"{what} = {duration:g} {unit} is {n:.3g} samples of {T:g} {unit}; at most "
+                    f"{MAX_SIMULATION_SAMPLES:.0e} samples ({MAX_SIMULATION_SAMPLES * T:g} {unit}) "
+                    "are simulated")
     return int(round(n))
 
 
-def check_time(value, what: str) -> float:
-    """A time constant or sample time in ``[MIN_TIME, MAX_TIME]`` seconds.
+def check_time(value, what: str, unit: str = "s") -> float:
+    """A time constant or sample time in ``[MIN_TIME, MAX_TIME]`` (in the plant's time
+    unit ``unit``, named in messages).
 
     Parameters
     ----------
@@ -114,7 +118,8 @@ def check_time(value, what: str) -> float:
             or not math.isfinite(value):
         raise DesignError(f"{what} must be a positive number, got {value!r}")
     if not MIN_TIME <= value <= MAX_TIME:
-        raise DesignError(f"{what} = {value:g} s is outside {MIN_TIME:g} s to {MAX_TIME:g} s "
+        raise DesignError(f"{what} = {value:g} {unit} is outside {MIN_TIME:g} {unit} to "
+                          f"{MAX_TIME:g} {unit} "
                           "(the range a sampled controller's times can have)")
     return float(value)
 
@@ -203,11 +208,13 @@ def check_sampling(analysis, T: float) -> None:
         if poles.size:
             rates.append(float(np.max(poles.real)))
     rho = max(rates)
+    tu = analysis.plant.time_unit
     if rho * T > MAX_SAMPLE_GROWTH:
         raise DesignError(
-            f"[design].sample_time = {T:g} s is too long for this plant: its fastest mode grows "
-            f"at {rho:.4g} 1/s, by e^{rho * T:.3g} over one sample, beyond the e^{MAX_SAMPLE_GROWTH:.0f} "
-            f"double precision resolves; use a sample time below {MAX_SAMPLE_GROWTH / rho:.3g} s "
+            f"[design].sample_time = {T:g} {tu} is too long for this plant: its fastest mode "
+            f"grows at {rho:.4g} 1/{tu}, by e^{rho * T:.3g} over one sample, beyond the "
+            f"e^{MAX_SAMPLE_GROWTH:.0f} double precision resolves; use a sample time below "
+            f"{MAX_SAMPLE_GROWTH / rho:.3g} {tu} "
             "(a stable loop needs far less)")
 
 

@@ -551,7 +551,7 @@ def design(analysis: Analysis, spec: DesignSpec | None = None) -> Design:
                 f"b0 = {B0.tolist()} is too small to invert (|det b0| <= 1e-12): rescale the "
                 "input or the output (units), or give [design].b0 explicitly")
         raise DesignError(f"b0 = {B0.tolist()} is singular; give [design].b0 explicitly")
-    T = limits.check_time(spec.sample_time, "[design].sample_time")
+    T = limits.check_time(spec.sample_time, "[design].sample_time", analysis.plant.time_unit)
     limits.check_sampling(analysis, T)
     default_method = spec.discretization is None
     if default_method:

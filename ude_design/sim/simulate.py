@@ -333,9 +333,12 @@ class Simulator:
                                   f"asks for {scenario.plant!r}")
         plant = design.plant
         T = design.sample_time
-        N = check_sample_count(scenario.duration, T, "the simulation's duration", SimulationError)
+        tu = plant.time_unit
+        N = check_sample_count(scenario.duration, T, "the simulation's duration", SimulationError,
+                               tu)
         if N < 1:
-            raise SimulationError(f"duration {scenario.duration} s is shorter than one sample ({T} s)")
+            raise SimulationError(f"duration {scenario.duration} {tu} is shorter than one sample "
+                                  f"({T} {tu})")
         c = design.controller
         n, m = plant.n, plant.m
         nm, nr, ns = len(c.meas), len(c.ref), c.nstate

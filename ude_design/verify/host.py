@@ -557,9 +557,10 @@ def closed_loop(design, ctl, settings: VerifySettings | None = None, *, stable: 
     T = design.sample_time
     if settings.duration is None:
         N = check_sample_count(settings.closed_loop_samples * T, T, "[verify].closed_loop_samples",
-                               VerificationError)
+                               VerificationError, design.plant.time_unit)
     else:
-        N = check_sample_count(settings.duration, T, "[verify].duration", VerificationError)
+        N = check_sample_count(settings.duration, T, "[verify].duration", VerificationError,
+                               design.plant.time_unit)
     duration = N * T
     if not stable:
         return ClosedLoopResult(0.0, 0.0, 0.0, duration, bound, ran=False,

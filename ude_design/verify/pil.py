@@ -187,7 +187,8 @@ def pil_scenario(design, scenario: Scenario, samples: int | None = None) -> Scen
     T = design.sample_time
     n_req = samples or max(MIN_SAMPLES, check_sample_count(scenario.duration, T,
                                                            "the simulation's duration",
-                                                           VerificationError))
+                                                           VerificationError,
+                                                           design.plant.time_unit))
     # the board program starts with init (the step is what is compared): the host run too
     scenario = replace(scenario, start="cold") if scenario.start != "cold" else scenario
     return with_duration(scenario, n_req * T) if abs(n_req * T - scenario.duration) > T / 2 else scenario

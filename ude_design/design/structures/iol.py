@@ -28,7 +28,7 @@ def measured_estimator(req: EstimatorRequest) -> Estimator:
             raise DesignError(f"{req.where_ude}.tau: no default (1/(5 |fastest outer pole|), and "
                               "the outer poles are all at 0 here); give tau (--tau)")
         tau = 1.0 / (5.0 * req.fastest_outer)
-    tau = limits.check_time(tau, f"{req.where_ude}.tau")
+    tau = limits.check_time(tau, f"{req.where_ude}.tau", req.analysis.plant.time_unit)
     return Estimator(tau=tau, order=req.order)
 
 

@@ -169,6 +169,7 @@ class ObserverIolUdem(Structure):
         from .. import limits
         from ..gains import observer_gains, parse_pole, poly_from_poles, spec_polynomial
         lam, a_bar, ob, order, tau = req.lam, req.a_bar, req.observer, req.order, req.tau
+        tu = req.analysis.plant.time_unit          # for the messages of limits.check_time
         where_o, where = req.where, req.where_ude
         warn = req.warn
         defaulted = False
@@ -199,7 +200,7 @@ class ObserverIolUdem(Structure):
             tau_exact = L[-1] / tc[-1]
             if tau_exact <= 0:
                 raise DesignError(f"{where_o}.implemented_poles imply tau = {float(tau_exact):.4g} <= 0")
-            limits.check_time(float(tau_exact), f"{where_o}.implemented_poles: the implied tau")
+            limits.check_time(float(tau_exact), f"{where_o}.implemented_poles: the implied tau", tu)
             limits.check_placed_poles(
                 target, limits.observer_polynomial(a_bar, limits.gain_floats(L, where_o),
                                                    float(tau_exact)), L, where_o)
@@ -222,18 +223,18 @@ class ObserverIolUdem(Structure):
             if implemented:
                 L, tau_d, achieved = implemented_design(a, req_poles, req.sample_time, req.form,
                                                         where_o)
-                tau = limits.check_time(tau_d, f"{where_o}.implemented_poles: the implied tau")
+                tau = limits.check_time(tau_d, f"{where_o}.implemented_poles: the implied tau", tu)
             else:
                 if tau is None:
                     tau = 1.0 / max(abs(p) for p in req_poles)
-                tau = limits.check_time(tau, f"{where}.tau")
+                tau = limits.check_time(tau, f"{where}.tau", tu)
                 L, achieved = observer_ude_design(a, req_poles, tau, order, req.sample_time,
                                                   req.form, where_o)
         else:
             achieved = eig_sorted(observer_matrix(a_bar, L))
         if tau is None:
             tau = 1.0 / max(abs(p) for p in req_poles)
-        tau = limits.check_time(tau, f"{where}.tau")
+        tau = limits.check_time(tau, f"{where}.tau", tu)
         # the requested poles are placed exactly (polynomial matching); the
         # eigenvalues of A_p - L C_p split repeated poles by ~eps^(1/lam), which
         # made an observer exactly at the guideline's limit look slower

@@ -370,3 +370,39 @@ def test_refusals_name_the_plants_time_unit(tanks):
     doc["design"]["sample_time"] = 1e9
     with pytest.raises(UdeDesignError, match=r"\[design\]\.sample_time = 1e\+09 min is outside"):
         _design(doc)
+
+
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_the_header_gives_the_timer_its_period_in_seconds(tanks, precision):
+    """NAME_DT is in the plant's time unit; a timer counts seconds: the tanks in minutes
+    get NAME_DT_SECONDS = 0.1 (s) beside NAME_DT = 0.1/60 (min), the tanks in seconds only
+    NAME_DT (the paper's headers do not move)."""
+    from ude_design.codegen.export import generate_library
+
+    for unit, d in ((u, tanks[u][0]) for u in ("s", "min")):
+        files = generate_library(d, precision).files
+        h = files["tanks.h"]
+        dt = re.search(r"#define TANKS_DT\s+(\S+)\s+/\* sample time \((\w+)\) \*/", h)
+        assert dt and dt.group(2) == unit
+        assert float(dt.group(1).rstrip("f")) == pytest.approx(0.1 / (60 if unit == "min" else 1),
+                                                              rel=1e-6)
+        sec = re.search(r"#define TANKS_DT_SECONDS (\S+)\s+/\* sample time \(s\)", h)
+        assert (sec is not None) == (unit == "min")
+        if sec:
+            assert float(sec.group(1).rstrip("f")) == pytest.approx(0.1, rel=1e-6)
+            assert sec.group(1).endswith("f") == (precision == "float")
+            assert "TANKS_DT_SECONDS seconds (0.1 s;" in files["example_main.c"]
+
+
+def test_a_state_outside_the_models_domain_is_a_divergence_not_a_traceback(tanks):
+    """The tanks' sqrt(h) with a level driven negative: math raises a domain error where
+    numpy gives NaN; the plant model returns NaN, and the run ends as a divergence."""
+    import math as _math
+
+    from ude_design.sim.plantsim import PlantModel
+
+    d, _ = tanks["s"]
+    pm = PlantModel(d, "true")
+    assert all(_math.isnan(v) for v in pm.rhs([-1.0, 0.64], [0.0], 0.0))
+    assert all(_math.isnan(v) for v in pm.advance([1e-9, 0.64], [-50.0], 0.0, 0.1, 4))
+    assert np.all(np.isfinite(pm.rhs([1.0, 0.64], [0.2], 0.0)))

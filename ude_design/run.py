@@ -260,9 +260,10 @@ def _run_stages(pf, d, st, scenario, settings, out, final, target, progress, sta
             continue
         progress(f"  {(label + extra + ':'):<{width + 6}} {fmt_eigs(st.eigenvalue_sets()[key])}"
                  f"{'' if st.stable[key] else '  [UNSTABLE]'}")
-    progress(f"  margins at the plant input, {margins_label(st.margins)}: {margins_text(st.margins)}")
+    progress(f"  margins at the plant input, {margins_label(st.margins, tu)}: "
+             f"{margins_text(st.margins, tu)}")
     if st.margins_continuous is not None:
-        progress(f"    beside them, the continuous loop's: {margins_text(st.margins_continuous)}")
+        progress(f"    beside them, the continuous loop's: {margins_text(st.margins_continuous, tu)}")
     progress("  verification: host " + ", ".join(
         f"{p} pass" if r.passed else f"{p} FAIL ({'; '.join(r.failed)})" for p, r in host.items()))
     progress(f"  {target_note}")
@@ -306,9 +307,9 @@ def _report_md(pf, d, st, o, host, target_result, target_note, scenario, verdict
               f"- sample time {d.sample_time:g} {tu}, {d.discretization}; recommended "
               + (f"{st.recommended_sample_time:g} {tu}" if st.recommended_sample_time else "none found")
               + "; largest stable (nominal plant): " + max_stable_text(st.max_stable_sample_time, tu),
-              f"- margins at the plant input (nominal plant), {margins_label(st.margins)}: "
-              + margins_text(st.margins),
-              *([f"- beside them, the continuous loop's: {margins_text(st.margins_continuous)}"]
+              f"- margins at the plant input (nominal plant), {margins_label(st.margins, tu)}: "
+              + margins_text(st.margins, tu),
+              *([f"- beside them, the continuous loop's: {margins_text(st.margins_continuous, tu)}"]
                 if st.margins_continuous is not None else []),
               "", "## Eigenvalues", "", *eigen_table({"{}": (d, st)}, [o]), "",
               *[f"- {n}" for n in st.notes], "",

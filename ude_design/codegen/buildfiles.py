@@ -82,6 +82,16 @@ def _measured_outputs(design) -> list:
     return [states.index(o) if o in states else None for o in plant.outputs]
 
 
+def _timer_period(design, NAME: str) -> str:
+    """The timer's period in the example's comment: ``WR_DT seconds (0.001 s)``; for a plant in
+    another time unit, ``..._DT_SECONDS seconds (0.1 s; ..._DT = 0.00166667 min)``."""
+    T, tu = design.sample_time, design.plant.time_unit
+    if tu == "s":
+        return f"{NAME}_DT seconds ({T:g} s)"
+    return (f"{NAME}_DT_SECONDS seconds ({design.plant.seconds(T):g} s;\n * {NAME}_DT = {T:g} {tu}, "
+            "the plant's time unit)")
+
+
 def example_main(design, name: str, precision: str) -> str:
     """``example_main.c``: setpoint filter and controller stepped from a timer interrupt.
 
@@ -110,7 +120,7 @@ def example_main(design, name: str, precision: str) -> str:
     return f"""/*
  * example_main.c: calling the {name} controller from a timer interrupt.
  *
- * Configure a timer to interrupt every {NAME}_DT seconds ({design.sample_time:g} s);
+ * Configure a timer to interrupt every {_timer_period(design, NAME)};
  * read the sensors into meas[] and the setpoint of each output into setpoint[];
  * the setpoint filter ({name}_ref.h) turns the setpoint into the reference and
  * its derivatives, ref[]; {name}_step() computes u[] for the actuators. The

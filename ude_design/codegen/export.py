@@ -425,8 +425,12 @@ def _header(design, graph, precision, f) -> str:
         f"#define {NAME}_NMEAS  {f['nmeas']}  /* entries of meas[] */",
         f"#define {NAME}_NREF   {f['nref']}  /* entries of ref[] */",
         f"#define {NAME}_NSTATE {f['nstate']}  /* entries of the controller state x[] */",
-        f"#define {NAME}_DT     {T}  /* sample time (s) */",
+        f"#define {NAME}_DT     {T}  /* sample time ({design.plant.time_unit}) */",
     ]
+    if design.plant.time_unit != "s":
+        # the plant's time unit is not the timer's: the period a timer is set to, in seconds
+        T_s = literal(design.plant.seconds(design.sample_time), precision, "the sample time in seconds")
+        lines.append(f"#define {NAME}_DT_SECONDS {T_s}  /* sample time (s): the timer's period */")
     for out, off in f["ref_offsets"].items():
         cname = "".join(ch if ch.isalnum() else "_" for ch in out).upper()
         lines.append(f"#define {NAME}_REF_{cname} {off}  /* offset of r, r', ... of {out} in ref[] */")

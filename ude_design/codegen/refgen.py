@@ -129,11 +129,14 @@ class ReferenceFilter:
         Library name.
     sample_time : float
     channels : tuple of FilterChannel
+    time_unit : str
+        The plant's ``[plant].time_unit`` (the header's comment names it).
     """
 
     name: str
     sample_time: float
     channels: tuple
+    time_unit: str = "s"
 
     def to_dict(self) -> dict:
         """Manifest facts: poles, coefficients and discrete matrices per output.
@@ -219,7 +222,8 @@ def reference_filter(design) -> ReferenceFilter:
         chans.append(FilterChannel(output=name, lam=lam, offset=off, poles=poles[i], coeffs=coeffs,
                                    rule=reference_rule(i, table, len(lams)), Ad=Ad, Bd=Bd, Dd=Dd))
         off += lam + 1
-    return ReferenceFilter(name=design.name, sample_time=design.sample_time, channels=tuple(chans))
+    return ReferenceFilter(name=design.name, sample_time=design.sample_time, channels=tuple(chans),
+                           time_unit=design.plant.time_unit)
 
 
 def _ref_macro(output: str) -> str:
@@ -241,7 +245,7 @@ def _header(f: ReferenceFilter, precision: str, toolkit: str) -> str:
         " * Per output, a linear filter of order lambda + 1 with unity gain at 0:",
         " *   r^(n) + c_1 r^(n-1) + ... + c_n r = c_n w,  n = lambda + 1,",
         " * discretised exactly (zero-order hold of w over a sample, T = "
-        f"{f.sample_time:g} s): x+ = Ad x + Bd w,",
+        f"{f.sample_time:g} {f.time_unit}): x+ = Ad x + Bd w,",
         " * x = (r, r', ..., r^(lambda)) at the output's offset in ref[].",
         " *",
     ]
@@ -250,7 +254,7 @@ def _header(f: ReferenceFilter, precision: str, toolkit: str) -> str:
         how = {"poles": "[design.reference].poles", "bandwidth": "[design.reference].bandwidth",
                "default": "default: 0.8 x the slowest outer-loop pole's magnitude"}[c.rule]
         lines += [f" *   {c.output}: ref[{c.offset}..{c.offset + c.lam}] ({NAME}_REF_{_ref_macro(c.output)}), "
-                  f"poles {ptxt} rad/s ({how})",
+                  f"poles {ptxt} rad/{f.time_unit} ({how})",
                   " *     c = " + ", ".join(f"{float(v):.10g}" for v in c.coeffs)]
     lines += [
         " *",

@@ -1179,7 +1179,7 @@ def _remedy(design, checks, margins) -> dict | None:
     if bw_alt and bw_now:
         word = "slower" if bw_alt < bw_now else "faster"
         text += (f"; its linear tracking bandwidth (|S| at the plant input below -3 dB) is "
-                 f"{bw_alt:.3g} rad/s against {bw_now:.3g} now ({max(bw_now / bw_alt, bw_alt / bw_now):.2g}x "
+                 f"{bw_alt:.3g} rad/{design.plant.time_unit} against {bw_now:.3g} now ({max(bw_now / bw_alt, bw_alt / bw_now):.2g}x "
                  f"{word}: disturbances are rejected {'less' if word == 'slower' else 'more'} quickly)")
     text += "; `ude-design tune` searches the balance of margins, noise gain and tracking"
     return {"observer": table, "tau": list(alt.tau), "margins": alt_m,

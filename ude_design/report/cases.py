@@ -256,7 +256,8 @@ def margins_table(designs: dict, outcomes) -> list[str]:
                                   if getattr(st, "margins_continuous", None) is not None else [])
         for k, m in enumerate(entries):
             label = _design_label(key, d, outcomes) if k == 0 else ""
-            what = margins_label(m).replace("sampled loop (", "sampled (").replace(" loop", "")
+            what = margins_label(m, d.plant.time_unit).replace("sampled loop (", "sampled (").replace(
+                " loop", "")
             fails = ("; ".join(failed) or "none") if k == 0 else ""
             if not m.get("defined", True):
                 lines.append(f"| {label} | {what} | {UNSTABLE_MARGINS} | | | | | {fails} |")

@@ -5,9 +5,16 @@ plant (time-varying parameters included) and what the controller measures:
 the outputs, the true output derivatives ``L_f^k c`` or the states (the
 structure's ``measures``). Between samples the control
 is held and the plant integrated by classical RK4 with ``substeps`` steps.
+
+A state outside the model's domain (``sqrt`` of a negative level, ``log`` of zero:
+``math`` raises where numpy would give NaN) evaluates to NaN, so the run ends as a
+divergence at that sample (every caller stops at a state that is not finite) rather
+than in a traceback.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import sympy as sp
@@ -18,6 +25,19 @@ from ..model.plant import TIME
 __all__ = ["PlantModel"]
 
 
+def _nan_outside_domain(fn, size: int):
+    """``fn``, or ``size`` NaNs where ``math`` refuses its arguments (``ValueError``: a
+    domain error; ``ZeroDivisionError``; ``OverflowError``)."""
+    nan = [math.nan] * size
+
+    def call(*args):
+        try:
+            return fn(*args)
+        except (ValueError, ZeroDivisionError, OverflowError):
+            return nan
+    return call
+
+
 class PlantModel:
     def __init__(self, design, which: str = "true"):
         plant = design.plant
@@ -25,18 +45,21 @@ class PlantModel:
         self.which = which
         self.n, self.m = plant.n, plant.m
         args = [*plant.states, *plant.inputs, TIME]
-        self._rhs = sp.lambdify(args, list(plant.rhs(which)), modules="math", cse=True,
-                                dummify=True)
+        self._rhs = _nan_outside_domain(
+            sp.lambdify(args, list(plant.rhs(which)), modules="math", cse=True, dummify=True),
+            plant.n)
         _, _, c = plant.model(which)
-        self._y = sp.lambdify([*plant.states, TIME], list(c), modules="math", dummify=True)
+        self._y = _nan_outside_domain(
+            sp.lambdify([*plant.states, TIME], list(c), modules="math", dummify=True), len(c))
         self.structure = design.structure
         self.measures = structures.of(design).measures
         if self.measures == "output_derivatives":
             an = design.analysis
             xi = an.xi_true if which == "true" else an.xi
             exprs = [sp.sympify(e) for e in xi.inline()]
-            self._meas = sp.lambdify([*plant.states, *plant.inputs, TIME], exprs, modules="math",
-                                     cse=True, dummify=True)
+            self._meas = _nan_outside_domain(
+                sp.lambdify([*plant.states, *plant.inputs, TIME], exprs, modules="math",
+                            cse=True, dummify=True), len(exprs))
         else:
             self._meas = None
 

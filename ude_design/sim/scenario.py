@@ -169,7 +169,8 @@ def _num(v, what, positive=True, integer=False):
     return v
 
 
-def _reference(spec, derivs: str, where: str, y0: float = 0.0, out_unit: str = "") -> Reference:
+def _reference(spec, derivs: str, where: str, y0: float = 0.0, out_unit: str = "",
+               time_unit: str = "s") -> Reference:
     if isinstance(spec, Mapping) and spec.get("preset") == "setpoint_filter":
         return setpoint_filter_reference(spec, y0, where, T_SYM, DEG, out_unit)
     if isinstance(spec, (int, float)) and not isinstance(spec, bool):
@@ -197,7 +198,7 @@ def _reference(spec, derivs: str, where: str, y0: float = 0.0, out_unit: str = "
     if preset == "step":
         return Reference(A + off, "zero", f"step {spec.get('amplitude', 1.0)}{u_text}{on}")
     w = sp.Float(_num(spec.get("frequency", 1.0), f"{where}.frequency"))
-    text = f"{preset} {spec.get('amplitude', 1.0)}{u_text}{on}, {float(w):g} rad/s"
+    text = f"{preset} {spec.get('amplitude', 1.0)}{u_text}{on}, {float(w):g} rad/{time_unit}"
     if preset == "sine":
         return Reference(off + A * sp.sin(w * T_SYM), derivs, text)
     return Reference(off + A * sp.sign(sp.sin(w * T_SYM)), "zero", text)
@@ -256,7 +257,8 @@ def _build(t: Mapping, plant, name: str, title: str, overrides: dict,
             for o in plant.outputs]   # where a setpoint filter starts (at rest)
     from ..design.structures.base import output_unit
     refs = tuple(_reference(r if r is not None else str(float(y_op[i])), derivs,
-                            f"{where}.reference", y_x0[i], output_unit(plant, i))
+                            f"{where}.reference", y_x0[i], output_unit(plant, i),
+                            plant.time_unit)
                  for i, r in enumerate(refs_raw))
     noise = tuple(float(_num(v, f"{where}.noise", positive=False))
                   for v in _per_output(t.get("noise"), plant, f"{where}.noise", 0.0))

@@ -565,7 +565,7 @@ def eso_text_lines(structure: Structure, design, fmt) -> list:
                  if eq.get("gains") is not None else "")
         poles = fmt([complex(*p) for p in eq["poles"]])
         lines.append(f"  ESO-equivalent ({name}; {eq['kind']}): {gains}poles {poles}, "
-                     f"bandwidth {eq['bandwidth']:.6g} rad/s")
+                     f"bandwidth {eq['bandwidth']:.6g} rad/{design.plant.time_unit}")
     return lines
 
 

@@ -244,8 +244,8 @@ class ObserverIolUdem(Structure):
         if slowest_obs < 1.0 / tau * (1 - 1e-9):
             late.append(
                 f"output {req.analysis.plant.output_names[req.i]!r}: the observer (slowest pole "
-                f"{slowest_obs:.4g} rad/s) is slower than the UDE filter (1/tau = {1 / tau:.4g} "
-                "rad/s); section 5 asks for an observer at least as fast")
+                f"{slowest_obs:.4g} rad/{tu}) is slower than the UDE filter (1/tau = "
+                f"{1 / tau:.4g} rad/{tu}); section 5 asks for an observer at least as fast")
         return Estimator(L=tuple(L), tau=tau, order=order, requested=tuple(req_poles),
                          achieved=achieved, defaulted=defaulted, implemented=implemented,
                          warnings=tuple(late))

@@ -223,7 +223,7 @@ def _run_stages(pf, d, st, scenario, settings, out, final, target, progress, sta
                                                             else "the target run gave no timing")])
 
     with stage("report", "write report.md"):
-        o = CaseOutcome(name, scenario, "{}", met, fig.name)
+        o = CaseOutcome(name, scenario, "{}", met, fig.name, design=d, stability=st)
         g = d.gains_dict()
         (out / "report.md").write_text(_report_md(pf, d, st, o, host, target_result, target_note,
                                                   scenario, verdict, fig.name,

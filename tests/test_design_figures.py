@@ -667,10 +667,16 @@ def test_loop_numbers_agree_with_python_control(tmp_path, builtin_design, case):
         assert N + P > 0                      # the slow observer's loop is unstable
     ours = frequency._resp(S, w)
     assert np.max(np.abs(ours - H) / np.maximum(np.abs(H), 1e-300)) < 1e-8
-    z_ours = np.sort_complex(frequency._zeros(S))
-    z_ctrl = np.sort_complex(np.asarray(L.zeros(), complex))
-    z_ctrl = z_ctrl[np.isfinite(z_ctrl)]
+    # the zeros that shape the grid: within 1e6 of the poles' scale (an infinite zero
+    # that rounding leaves finite lies far beyond, in either computation)
+    reach = 1e6 * np.max(np.abs(np.linalg.eigvals(np.asarray(L.A, float))))
+    z_ours = np.asarray(frequency._zeros(S))
+    z_ctrl = np.asarray(L.zeros(), complex)
+    z_ours, z_ctrl = (np.sort_complex(z[np.isfinite(z) & (np.abs(z) <= reach)]) for z in (z_ours, z_ctrl))
     assert len(z_ours) == len(z_ctrl)
+    scale = max(np.max(np.abs(z_ctrl), initial=0.0), 1e-300)
+    # each zero has its twin in the other set (repeated zeros split by eps^(1/k): 1e-4)
+    assert all(np.min(np.abs(z_ctrl - z)) <= 1e-4 * scale for z in z_ours)
     if margins is not None:
         mg = frequency.loop_margins(S, "u", w)
         gms, pms = margins

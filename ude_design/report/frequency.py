@@ -166,7 +166,9 @@ def _poles(L) -> np.ndarray:
 
 def _zeros(L) -> np.ndarray:
     """The finite transmission zeros of a SISO ``L``: the generalised eigenvalues of its
-    system matrix ``[[A, B], [C, D]]`` against ``diag(I, 0)``."""
+    system matrix ``[[A, B], [C, D]]`` against ``diag(I, 0)``, without the infinite ones
+    (which rounding can leave as huge finite values: beyond 1e12 times the system
+    matrix's norm)."""
     import scipy.linalg
     A, B, C, D = _abcd(L)
     n = A.shape[0]
@@ -175,8 +177,10 @@ def _zeros(L) -> np.ndarray:
     M = np.block([[A, B], [C, D]])
     E = np.zeros_like(M)
     E[:n, :n] = np.eye(n)
-    z = scipy.linalg.eigvals(M, E)
-    return z[np.isfinite(z)]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = scipy.linalg.eigvals(M, E)
+    z = z[np.isfinite(z)]
+    return z[np.abs(z) <= 1e12 * max(np.linalg.norm(M, 1), 1e-300)]
 
 
 def _unstable_count(vals, discrete: bool) -> int:

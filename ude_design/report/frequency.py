@@ -184,14 +184,14 @@ def _zeros(L) -> np.ndarray:
 
 
 def _unstable_count(vals, discrete: bool) -> int:
-    """Eigenvalues outside the unit circle (``discrete``) or in the open right half-plane,
-    beyond 1e-6 of the set's own scale (a double root at the origin splits by about
-    1e-8 of it from rounding alone)."""
+    """Eigenvalues outside the unit circle (``discrete``: ``|z| > 1 + 1e-6``) or in the open
+    right half-plane (beyond 1e-6 of the set's own scale): a double root on the circle or
+    at the origin splits by about 1e-8 from rounding alone, and is counted on it."""
     vals = np.atleast_1d(np.asarray(vals, complex))
     if not vals.size:
         return 0
     if discrete:
-        return int(np.sum(np.abs(vals) > 1.0 + 1e-9))
+        return int(np.sum(np.abs(vals) > 1.0 + 1e-6))
     return int(np.sum(vals.real > 1e-6 * float(np.max(np.abs(vals)))))
 
 

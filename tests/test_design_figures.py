@@ -637,7 +637,8 @@ def _control_numbers(L, w):
     return count, H, (gms, pms)
 
 
-@pytest.mark.parametrize("case", ["wing-rock", "srv02", "beam-unstable", "beam-exact", "twin-tq"])
+@pytest.mark.parametrize("case", ["wing-rock", "srv02", "beam-unstable", "beam-exact", "twin-tq",
+                                  "dint-exact"])
 def test_loop_numbers_agree_with_python_control(tmp_path, builtin_design, case):
     """The figure's Nyquist count (N = Z - P from the closed loop's eigenvalues), its
     response and its crossings (a grid search refined by Brent) agree with python-control's
@@ -649,6 +650,8 @@ def test_loop_numbers_agree_with_python_control(tmp_path, builtin_design, case):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             _, d, st = builtin_design(case)
+    elif case == "dint-exact":                # a double pole of the plant at z = 1
+        d, st = plant_design(tmp_path, DOUBLE_INTEGRATOR + 'discretization = "exact"\n', "dint")
     elif case == "twin-tq":
         d, st = plant_design(tmp_path, TWIN + 'discretization = "euler"\n', "twin")
         j = 1
@@ -663,6 +666,8 @@ def test_loop_numbers_agree_with_python_control(tmp_path, builtin_design, case):
     assert N == count
     if case == "wing-rock":                   # the plant's own unstable pair (module docstring)
         assert (N, P) == (-2, 2)
+    if case == "dint-exact":                  # on the circle: neither unstable nor encircled
+        assert (N, P) == (0, 0)
     if case.startswith("beam"):
         assert N + P > 0                      # the slow observer's loop is unstable
     ours = frequency._resp(S, w)

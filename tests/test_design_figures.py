@@ -687,3 +687,28 @@ def test_loop_numbers_agree_with_python_control(tmp_path, builtin_design, case):
         gms, pms = margins
         assert sorted(g for g, _ in mg.gain_margins) == pytest.approx(gms, rel=1e-6, abs=1e-9)
         assert sorted(p for p, _ in mg.phase_margins) == pytest.approx(pms, rel=1e-6, abs=1e-9)
+
+
+def test_loop_figure_curves_are_the_loops_response(wr):
+    """What the panels plot, against python-control's own evaluation of L(jw): the Bode
+    magnitude in dB, the phase (mod 360), the Nyquist curve from L(0) to L(inf) = D and
+    its mirror image."""
+    d, st = wr
+    fig, _ = frequency.draw_loop(d, st, 0)
+    L = frequency.loop_transfer(st, 0)
+    ax_mag, ax_ph, ax_ny = fig.axes[:3]
+    mag = ax_mag.get_lines()[0]
+    w = np.asarray(mag.get_xdata())
+    H = np.asarray(L(1j * w), complex).reshape(-1)
+    assert np.allclose(mag.get_ydata(), 20 * np.log10(np.abs(H)), rtol=0, atol=1e-7)
+    ph = np.asarray(ax_ph.get_lines()[0].get_ydata())
+    diff = np.remainder(ph - np.degrees(np.angle(H)) + 180.0, 360.0) - 180.0
+    assert np.max(np.abs(diff)) < 1e-6
+    assert np.max(np.abs(np.diff(ph))) < 90.0              # unwrapped: no jump of 360
+    primary, mirror = ax_ny.get_lines()[:2]
+    z = np.asarray(primary.get_xdata()) + 1j * np.asarray(primary.get_ydata())
+    Dval = complex(np.asarray(L.D).reshape(-1)[0])
+    assert z[-1] == Dval and np.allclose(z[-len(w) - 1:-1], H, rtol=1e-9, atol=0)
+    zm = np.asarray(mirror.get_xdata()) + 1j * np.asarray(mirror.get_ydata())
+    assert np.array_equal(zm, np.conj(z)[::-1])
+    assert mirror.get_linestyle() == "--"

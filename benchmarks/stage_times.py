@@ -14,7 +14,11 @@ Measures, on this machine, each in a fresh interpreter where the import cost cou
 - the lean check :func:`ude_design.design.lean.linear_fail` against the whole
   :func:`~ude_design.design.stability.analyze_stability` (in process).
 
-Each command runs ``--repeat`` times (default 3; ``report`` once): the table shows the
+Commands run as an installed package runs them, with its bytecode: the environment's
+``PYTHONDONTWRITEBYTECODE`` is dropped for them and a first import writes the bytecode
+(an editable install without it compiles every module of the package on every
+command, 0.2 s here). Each command runs ``--repeat`` times (default 3; ``report`` once):
+the table shows the
 best and the median wall time, and the goal of the issue beside it (:data:`GOALS`; the
 best is what the machine can do, the median what a loaded machine gave). It prints one
 line per measurement and writes JSON (``benchmarks/results/stage_times.json`` unless
@@ -60,10 +64,15 @@ def _wide_toml(n: int) -> str:
     return "\n".join(lines) + "\n"
 
 
+#: The commands' environment: this one, with bytecode written and read as an installed
+#: package has it.
+BASE_ENV = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+
+
 def wall(cmd, env=None, cwd=None) -> float:
     t = time.perf_counter()
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                   env=env, cwd=cwd)
+                   env=BASE_ENV if env is None else env, cwd=cwd)
     return time.perf_counter() - t
 
 
@@ -76,7 +85,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.repeat < 1:
         ap.error(f"--repeat must be at least 1, not {args.repeat}")
-    off = {**os.environ, "UDE_DESIGN_ANALYSIS_CACHE": "0"}
+    off = {**BASE_ENV, "UDE_DESIGN_ANALYSIS_CACHE": "0"}
+    # the bytecode of every module a command imports, written before anything is timed
+    wall([sys.executable, "-c", "import ude_design.cli, ude_design.run, ude_design.report.cases"])
     res: dict = {"machine": platform.platform(), "python": platform.python_version(),
                  "load": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
                  "repeat": args.repeat, "goals": GOALS}

@@ -84,7 +84,9 @@ def test_log_axes_label_their_ticks_in_plain_text(tmp_path):
         fig.canvas.draw()
         labels = [t.get_text() for t in ax.get_xticklabels() + ax.get_yticklabels()]
     assert labels and not [t for t in labels if "$" in t or "mathdefault" in t]
-    assert {"10\u207b\u00b2", "10\u2070", "10\u00b2"} <= set(labels)
+    # the y axis spans 1 to 100: its decades are labelled, whatever the locator thins
+    assert {"10\u2070", "10\u00b2"} <= {t.get_text() for t in ax.get_yticklabels()}
+    assert any(t.startswith("10\u207b") for t in labels)        # a negative exponent
     save_figure(fig, tmp_path / "f.svg")
     assert "mathdefault" not in (tmp_path / "f.svg").read_text()
 

@@ -712,3 +712,28 @@ def test_loop_figure_curves_are_the_loops_response(wr):
     zm = np.asarray(mirror.get_xdata()) + 1j * np.asarray(mirror.get_ydata())
     assert np.array_equal(zm, np.conj(z)[::-1])
     assert mirror.get_linestyle() == "--"
+
+
+@pytest.mark.parametrize("num, den, dt, P", [
+    ([3000.0, 3000.0], np.polymul([1, -0.001], [1, 2000]), None, 1),   # slow unstable pole
+    ([1.0], np.polymul([1, -0.002], [1, 2000]), None, 1),              # closed loop unstable too
+    ([1e-6], np.polymul([1, -math.exp(0.05 * 1e-5)], [1, -0.5]), 1e-5, 1),   # z = 1 + 5e-7
+    ([8.0, 25.0], [1.0, 0.0, 0.0], None, 0),                           # a double integrator
+    ([1.0, 0.0, 4.0], [1.0, 0.5, 0.0, 0.0], None, 0),                  # integrators, zeros at +-2j
+])
+def test_nyquist_count_of_slow_modes_and_integrators(num, den, dt, P):
+    """Slow unstable modes count (a pole at 0.001 beside one at -2000, z = 1 + 5e-7);
+    integrators lie on the boundary and do not: N and P against python-control's contour
+    and the poles by hand."""
+    import control
+
+    from ude_design.design.stability import StateMatrices
+
+    G = control.tf(num, den) if dt is None else control.tf(num, den, dt)
+    S = control.ss(G)
+    L = StateMatrices(*(np.asarray(M, float) for M in (S.A, S.B, S.C, S.D)), dt)
+    N, P_ours = frequency.nyquist_counts(L)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        count = int(control.nyquist_response(G).count)
+    assert (N, P_ours) == (count, P)

@@ -386,6 +386,8 @@ def test_the_header_gives_the_timer_its_period_in_seconds(tanks, precision):
         assert dt and dt.group(2) == unit
         assert float(dt.group(1).rstrip("f")) == pytest.approx(0.1 / (60 if unit == "min" else 1),
                                                               rel=1e-6)
+        assert f"at T = {d.sample_time:g} {unit}" in h                 # the design comment
+        assert re.search(rf"UDE tau = \[[^]]+\] {unit}, filter order", h)
         sec = re.search(r"#define TANKS_DT_SECONDS (\S+)\s+/\* sample time \(s\)", h)
         assert (sec is not None) == (unit == "min")
         if sec:

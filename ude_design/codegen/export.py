@@ -342,7 +342,7 @@ def _header(design, graph, precision, f) -> str:
     lines += [
         " *",
         f" * Design: {f['structure']}, UDE realisation '{f['realisation']}', "
-        f"{f['discretization']} at T = {design.sample_time:g} s",
+        f"{f['discretization']} at T = {design.sample_time:g} {design.plant.time_unit}",
         f" *   relative degree {f['relative_degree']}, a_bar = {g['a_bar']}, b0 = {g['b0']}",
         f" *   outer gains m = {g['m']} (eq. 6)",
     ]

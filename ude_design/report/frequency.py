@@ -183,16 +183,26 @@ def _zeros(L) -> np.ndarray:
     return z[np.abs(z) <= 1e12 * max(np.linalg.norm(M, 1), 1e-300)]
 
 
+#: How near the stability boundary an eigenvalue is taken to lie on it (relative): a
+#: double root there splits by about sqrt(eps) = 1.5e-8 from rounding alone.
+ON_BOUNDARY = 1e-7
+
+
 def _unstable_count(vals, discrete: bool) -> int:
-    """Eigenvalues outside the unit circle (``discrete``: ``|z| > 1 + 1e-6``) or in the open
-    right half-plane (beyond 1e-6 of the set's own scale): a double root on the circle or
-    at the origin splits by about 1e-8 from rounding alone, and is counted on it."""
+    """Eigenvalues outside the unit circle (``discrete``) or in the open right half-plane,
+    those on the boundary left out (as a contour indented around them leaves them out):
+    within :data:`ON_BOUNDARY` of the circle (``||z| - 1|``), or, continuous, within it
+    of the origin (relative to the set's largest magnitude) or of the imaginary axis
+    (``Re <= ON_BOUNDARY |lambda|``). A slow unstable mode beyond that counts: ``s =
+    0.001`` beside a pole at -2000, ``z = 1 + 5e-7``."""
     vals = np.atleast_1d(np.asarray(vals, complex))
     if not vals.size:
         return 0
     if discrete:
-        return int(np.sum(np.abs(vals) > 1.0 + 1e-6))
-    return int(np.sum(vals.real > 1e-6 * float(np.max(np.abs(vals)))))
+        return int(np.sum(np.abs(vals) > 1.0 + ON_BOUNDARY))
+    mag = np.abs(vals)
+    scale = float(np.max(mag))
+    return int(np.sum((vals.real > ON_BOUNDARY * mag) & (mag > ON_BOUNDARY * scale)))
 
 
 def nyquist_counts(L) -> tuple[int | None, int]:
@@ -330,9 +340,10 @@ def loop_margins(L, name: str, w: np.ndarray) -> LoopMargins:
 
 
 def _s_limit(L) -> float:
-    """``|S|`` as the frequency grows without bound: ``1/|1 + D|`` of a continuous loop."""
-    D = float(np.asarray(L.D).reshape(-1)[0])
-    return 1.0 / abs(1.0 + D)
+    """``|S|`` as the frequency grows without bound: ``1/|1 + D|`` of a continuous loop
+    (inf for the ill-posed ``1 + D = 0``)."""
+    D = float(np.asarray(L.D).reshape(-1)[0]) if np.size(L.D) else 0.0
+    return 1.0 / abs(1.0 + D) if 1.0 + D != 0.0 else math.inf
 
 
 def _db_text(x: float) -> str:

@@ -483,7 +483,8 @@ def write_report(result, out_dir: str | Path | None = None) -> list:
     w = sm["worst"]
     if w:
         lines += ["", f"Worst sample: #{w['index']} ({w['sim_verdict']}"
-                  + (f", diverged at {w['diverged_at_s']:.3f} s" if w["diverged_at_s"] is not None else "")
+                  + (f", diverged at {w['diverged_at_s']:.3f} {tu}" if w["diverged_at_s"] is not None
+                     else "")
                   + "): " + ", ".join(f"{k} = {shown_value(k, v)}"
                                       for k, v in w["parameters"].items()) + "."]
     lines += ["", "## Figures", ""]

@@ -74,9 +74,10 @@ class MeasuredUde(Structure):
 
     def header_lines(self, design, gains):
         if design.discretization == "exact":
-            return [f" *   UDE tau = {gains['tau']} s, filter order {gains['order']}: the filter "
+            return [f" *   UDE tau = {gains['tau']} {design.plant.time_unit}, filter order {gains['order']}: the filter "
                     "designed on the sampled chain, poles at exp(-T/tau) (exact)"]
-        return [f" *   UDE tau = {gains['tau']} s, filter order {gains['order']} (eqs. 15, 38)"]
+        return [f" *   UDE tau = {gains['tau']} {design.plant.time_unit}, filter order {gains['order']} "
+                "(eqs. 15, 38)"]
 
     def text_lines(self, design, gains, fmt):
         if design.discretization == "exact":

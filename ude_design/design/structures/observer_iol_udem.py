@@ -320,10 +320,12 @@ class ObserverIolUdem(Structure):
         if design.discretization == "exact":
             return [f" *   discrete observer and UDE gains L = {gains['L']} ({design.observer_form} "
                     "form; the last order entries drive the UDE estimate)",
-                    f" *   UDE tau = {gains['tau']} s, filter order {gains['order']}: filter poles "
+                    f" *   UDE tau = {gains['tau']} {design.plant.time_unit}, filter order "
+                    f"{gains['order']}: filter poles "
                     "at exp(-T/tau) (exact)"]
         return [f" *   observer gains L = {gains['L']} (eq. 27)",
-                f" *   UDE tau = {gains['tau']} s, filter order {gains['order']} (eqs. 15, 38)"]
+                f" *   UDE tau = {gains['tau']} {design.plant.time_unit}, filter order "
+                f"{gains['order']} (eqs. 15, 38)"]
 
     def text_lines(self, design, gains, fmt):
         if design.discretization == "exact":

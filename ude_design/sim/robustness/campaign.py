@@ -145,7 +145,7 @@ def load_context(plant_text: str, source: str, samples, seed, *, knobs=None,
     pf = parse_plant_file(tomllib.loads(plant_text), source)
     spec = campaign_from_table(pf.robustness, pf, samples=samples, seed=seed)
     sc = _scenario_of(pf, spec.case)
-    check_delay(spec, sc.duration)
+    check_delay(spec, sc.duration, pf.plant.time_unit)
     key = hashlib.sha256(plant_text.encode()).hexdigest()
     return DesignContext(pf, sc, spec, knobs, analysis=_analysis(pf, key), build=build)
 
@@ -163,7 +163,7 @@ def prepare_campaign(plant: str, *, samples: int | None = None, seed: int | None
     text = path.read_text(encoding="utf-8")
     spec = campaign_from_table(pf.robustness, pf, samples=samples, seed=seed)
     sc = _scenario_of(pf, spec.case)
-    check_delay(spec, sc.duration)
+    check_delay(spec, sc.duration, pf.plant.time_unit)
     key = hashlib.sha256(text.encode()).hexdigest()
     base = DesignContext(pf, sc, spec, {}, analysis=_analysis(pf, key))
     settings = {"format": FORMAT, "version": __version__, "plant_text": text,

@@ -328,7 +328,8 @@ class DesignContext:
             else:
                 samp = None
                 d = float(values["delay"][b])
-                notes.append(f"delay {d:g} s ({d / T:.4g} samples) is not a whole number of samples: "
+                notes.append(f"delay {d:g} {self.design.plant.time_unit} ({d / T:.4g} samples) is not "
+                             "a whole number of samples: "
                              "judged by simulation only")
             if not found:
                 notes.append("no closed-loop equilibrium found near the operating point")

@@ -307,14 +307,15 @@ def largest(spec: CampaignSpec, name: str) -> float | None:
     return spec.fixed.get(name)
 
 
-def check_delay(spec: CampaignSpec, duration: float) -> None:
-    """Refuse a ``delay`` longer than the case's run (the input would never arrive)."""
+def check_delay(spec: CampaignSpec, duration: float, time_unit: str = "s") -> None:
+    """Refuse a ``delay`` longer than the case's run (the input would never arrive);
+    ``time_unit``: the plant's, for the message."""
     d = largest(spec, "delay")
     if d is not None and d > duration:
         where = "[robustness.grid]" if any(a.name == "delay" for a in spec.axes) \
             else "[robustness.effects]"
-        raise SimulationError(f"{where}.delay reaches {d:g} s, longer than case {spec.case!r} runs "
-                              f"({duration:g} s): the delayed input would never reach the plant; "
+        raise SimulationError(f"{where}.delay reaches {d:g} {time_unit}, longer than case "
+                              f"{spec.case!r} runs ({duration:g} {time_unit}): the delayed input would never reach the plant; "
                               "give a delay of at most the duration")
 
 

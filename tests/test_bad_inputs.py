@@ -456,7 +456,7 @@ def test_catalogue_size():
 
 SIMULATION_TABLES = [
     # the reference or the derivative its feedforward needs is not finite on the run
-    ("ref_pole", 'reference = "1/t"', "the reference '1/t': not a finite real number at t = 0 s"),
+    ("ref_pole", 'reference = "1/t"', "the reference '1/t': not a finite real number at t = 0; "),
     ("ref_sqrt", 'reference = "sqrt(t)"', "'sqrt(t)': its derivative 1"),
     ("ref_overflow", 'reference = "exp(t)"\nduration = 1000.0', "'exp(t)': not a finite real number at t = 709"),
     ("seed_huge", "seed = 99999999999999999999999", "[simulation].seed must be an integer of at most"),

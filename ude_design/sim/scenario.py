@@ -109,8 +109,7 @@ class Reference:
                 what = "" if k == 0 else f"its derivative {k} (the controller's feedforward), "
                 raise SimulationError(
                     f"the reference {self.text!r}: {what}not a finite real number at t = "
-                    f"{t[j]:g} (the plant's time unit); write one that is finite over the whole "
-                    "run")
+                    f"{t[j]:g}; write one that is finite over the whole run")
         return out
 
 

@@ -136,14 +136,13 @@ def main(argv=None) -> int:
     from ude_design.design.stability import analyze_stability
     from ude_design.model.plantfile import load_plant_file
     d = design_of(load_plant_file("wing-rock"))
-    t = time.perf_counter()
-    linear_fail(d)
-    res["lean_check"] = time.perf_counter() - t
-    print(f"{'generate' + chr(39) + 's lean check (in process)':<58} {res['lean_check']:8.2f} s")
-    t = time.perf_counter()
-    analyze_stability(d)
-    res["full_stability"] = time.perf_counter() - t
-    print(f"{'the whole stability analysis (in process)':<58} {res['full_stability']:8.2f} s")
+    for key, fn, what in (("lean_check", linear_fail, "generate's lean check (in process)"),
+                          ("full_stability", analyze_stability,
+                           "the whole stability analysis (in process)")):
+        t = time.perf_counter()
+        fn(d)
+        res[key] = time.perf_counter() - t
+        print(f"{what:<58} {res[key]:8.2f} s")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     from ude_design.jsonout import dumps
     args.out.write_text(dumps("benchmark", {"benchmark": "stage_times", **res}))

@@ -184,6 +184,19 @@ def test_closed_loop_in_c_agrees_with_the_python_plant_double(tmp_path, case, st
         assert np.max(np.abs(new[0][0])) == 2.0                # it runs on its limit
 
 
+def _both_paths(tmp_path, monkeypatch, case: str, precision: str):
+    """``closed_loop()`` of ``case``'s library in ``precision`` over 1500 samples, on the
+    batched C path (``new``) and on the per-sample Python path (``old``)."""
+    pf, d, x0 = _design(tmp_path, case)
+    ctl = _library(d, tmp_path, precision)
+    settings = dataclasses.replace(host.VerifySettings.from_table({"closed_loop_samples": 1500},
+                                                                  d.plant), initial_state=tuple(x0))
+    new = host.closed_loop(d, ctl, settings)
+    monkeypatch.setattr(host, "_closed_loop_runs", host._python_closed_loop_runs)
+    old = host.closed_loop(d, ctl, settings)
+    return d, ctl, x0, settings, new, old
+
+
 @pytest.mark.parametrize("case", ["maglev", "two_link_arm", "pendulum"])
 def test_closed_loop_in_c_float_build_gives_the_same_verdict(tmp_path, case, monkeypatch):
     """A float library: a difference in the last bits of the double plant state can
@@ -193,13 +206,7 @@ def test_closed_loop_in_c_float_build_gives_the_same_verdict(tmp_path, case, mon
     apart than a float run is from the reference (the number the check reports), the
     reported numbers agree within a factor 2 (two maxima of the same rounding noise),
     and the verdict is the same."""
-    pf, d, x0 = _design(tmp_path, case)
-    ctl = _library(d, tmp_path, "float")
-    settings = dataclasses.replace(host.VerifySettings.from_table({"closed_loop_samples": 1500},
-                                                                  d.plant), initial_state=tuple(x0))
-    new = host.closed_loop(d, ctl, settings)
-    monkeypatch.setattr(host, "_closed_loop_runs", host._python_closed_loop_runs)
-    old = host.closed_loop(d, ctl, settings)
+    d, ctl, x0, settings, new, old = _both_paths(tmp_path, monkeypatch, case, "float")
     assert new.ran and old.ran and not new.diverged and not old.diverged
     assert new.passed == old.passed is True
     assert new.bound_abs == old.bound_abs                     # from the reference run alone
@@ -211,13 +218,7 @@ def test_closed_loop_in_c_float_build_gives_the_same_verdict(tmp_path, case, mon
 def test_closed_loop_verdict_is_the_same_on_both_paths_double(tmp_path, monkeypatch):
     """closed_loop() on the magnetic levitation, double: the numbers the report shows
     agree with the per-sample path's within the tolerances above."""
-    pf, d, x0 = _design(tmp_path, "maglev")
-    ctl = _library(d, tmp_path, "double")
-    settings = dataclasses.replace(host.VerifySettings.from_table({"closed_loop_samples": 1500},
-                                                                  d.plant), initial_state=tuple(x0))
-    new = host.closed_loop(d, ctl, settings)
-    monkeypatch.setattr(host, "_closed_loop_runs", host._python_closed_loop_runs)
-    old = host.closed_loop(d, ctl, settings)
+    d, ctl, x0, settings, new, old = _both_paths(tmp_path, monkeypatch, "maglev", "double")
     assert new.passed and old.passed
     assert (new.max_abs_u, new.bound_abs, new.duration, new.note) == \
         (old.max_abs_u, old.bound_abs, old.duration, old.note)

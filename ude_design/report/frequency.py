@@ -156,7 +156,7 @@ def _sample_time(L) -> float | None:
 
 
 def _abcd(L) -> tuple:
-    return tuple(np.asarray(M, float).reshape(np.shape(M)) for M in (L.A, L.B, L.C, L.D))
+    return tuple(np.asarray(M, float) for M in (L.A, L.B, L.C, L.D))
 
 
 def _poles(L) -> np.ndarray:
@@ -493,7 +493,7 @@ def draw_loop(design, stability, j: int):
     u = str(plant.inputs[j])
     T = design.sample_time
     L = loop_state(stability, j)
-    sampled = L.dt is not None
+    sampled = _sample_time(L) is not None
     w = frequency_grid(L, T)
     mg = loop_margins(L, u, w)
     H = _resp(L, w)

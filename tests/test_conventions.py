@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import os
 import re
 import subprocess
 import sys
@@ -81,6 +82,33 @@ def test_argument_errors_and_help_come_before_the_numerical_stack(argv, tmp_path
         assert m.group(1) == "2"
         errors = proc.stderr.strip().splitlines()[:-1]
         assert len(errors) == 1 and errors[0].startswith("error: "), proc.stderr
+
+
+# Modules the analysis and the design do not use: importing them would cost every
+# command's start (scipy.optimize alone pulls in scipy.special and scipy.fft, ~0.2 s).
+_UNUSED_BY_DESIGN = ("scipy.optimize", "scipy.special", "scipy.fft", "scipy.signal",
+                     "scipy.integrate", "control", "matplotlib")
+_LOADED = """
+import sys
+from ude_design.cli import main
+try:
+    rc = main(sys.argv[1:])
+except SystemExit as exc:
+    rc = exc.code
+print("RC", rc, "LOADED", ",".join(sorted(m for m in %r if m in sys.modules)), file=sys.stderr)
+""" % (_UNUSED_BY_DESIGN,)
+
+
+@pytest.mark.parametrize("argv", [["analyze", "wing-rock"], ["design", "wing-rock"],
+                                  ["design", "srv02", "--json"]], ids=" ".join)
+def test_analyze_and_design_load_only_the_numerical_stack_they_use(argv, tmp_path):
+    env = {**os.environ, "UDE_DESIGN_ANALYSIS_CACHE": "0"}
+    proc = subprocess.run([sys.executable, "-c", _LOADED, *argv], capture_output=True,
+                          text=True, timeout=300, cwd=tmp_path, env=env)
+    m = re.fullmatch(r"RC (\S+) LOADED ?(.*)", proc.stderr.strip().splitlines()[-1])
+    assert m, proc.stderr
+    assert m.group(1) in ("0", "None"), proc.stderr
+    assert m.group(2) == "", f"{' '.join(argv)} imported {m.group(2)}"
 
 
 def test_the_light_structure_list_is_the_registry():

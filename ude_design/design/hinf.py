@@ -24,7 +24,8 @@ one.
 from __future__ import annotations
 
 import numpy as np
-import scipy.optimize
+
+from .scalar import brent_minimum
 
 __all__ = ["peak_gain", "cayley"]
 
@@ -98,7 +99,6 @@ def peak_gain(A, B, C, D, lower: float, *,
             return best
         # refine the new bound inside its interval (Brent), then test again
         lo, hi = w[k], w[k + 1]
-        res = scipy.optimize.minimize_scalar(lambda x: -_sigma(A, B, C, D, x), bounds=(lo, hi),
-                                             method="bounded", options={"xatol": 1e-12 * hi})
-        best = max(best, vals[k], float(-res.fun) if np.isfinite(res.fun) else 0.0)
+        _, low = brent_minimum(lambda x: -_sigma(A, B, C, D, x), lo, hi, xatol=1e-12 * hi)
+        best = max(best, vals[k], -low if np.isfinite(low) else 0.0)
     return best

@@ -35,9 +35,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from ..errors import DesignError
+from .assignment import min_cost_assignment
 from .gains import MAX_POLE_MAGNITUDE
 
 __all__ = ["MIN_TIME", "MAX_TIME", "MAX_SAMPLE_GROWTH", "MAX_MODEL_ENTRY", "POLE_SHIFT_LIMIT",
@@ -317,7 +317,7 @@ def check_placed_poles(requested, coeffs, gains, where: str) -> float:
         shift = math.inf
     else:
         cost = np.abs(req[:, None] - placed[None, :]) / np.maximum(np.abs(req), 1e-300)[:, None]
-        r, k = linear_sum_assignment(cost)
+        r, k = min_cost_assignment(cost)
         shift = float(cost[r, k].max())
     if shift > POLE_SHIFT_LIMIT:
         biggest = float(np.max(np.abs(g))) if g.size else 0.0

@@ -28,7 +28,7 @@
    over frequency of the gain from measurement noise to ``u``. The headline ones
    (``Stability.margins``, the checks) are the sampled loop's, on ``z = e^(j w T)``
    up to the Nyquist frequency ``pi/T``; the continuous loop's are beside them
-   (``Stability.margins_continuous``). Crossings are refined by ``scipy.optimize.brentq``; the peaks
+   (``Stability.margins_continuous``). Crossings are refined by Brent's method (:mod:`ude_design.design.scalar`); the peaks
    are certified exact by the Hamiltonian level-set test
    (:mod:`ude_design.design.hinf`).
 
@@ -47,13 +47,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg
-from scipy.optimize import linear_sum_assignment
 
 from ..errors import DesignError, require
 from ..model.analysis import UdeDesignWarning
 from . import structures
+from .assignment import min_cost_assignment
 from .discretize import EMULATIONS, expm_scaled, numeric_pair
 from .hinf import peak_gain
+from .scalar import brent_minimum, brent_root
 from .equilibrium import ControllerFunctions, LoopPoint, loop_equilibrium
 
 if TYPE_CHECKING:
@@ -488,7 +489,7 @@ def _matches(cont, disc, T, extra: int = 0) -> bool:
     with np.errstate(divide="ignore"):
         back = np.log(np.array(disc, complex)) / T
     cost = np.abs(c[:, None] - back[None, :])
-    r, k = linear_sum_assignment(np.where(np.isfinite(cost), cost, 1e300))
+    r, k = min_cost_assignment(np.where(np.isfinite(cost), cost, 1e300))
     if not np.all(np.isfinite(cost[r, k])):
         return False
     matched: np.ndarray = np.empty(len(c), complex)
@@ -774,19 +775,18 @@ def _at_dc(A, B, C, D, z0: float):
 
 def _bisect(f, a, b):
     """The root of ``f`` between grid points ``a < b`` where it changes sign, to 1e-12
-    relative (scale-free: no absolute tolerance), by :func:`scipy.optimize.brentq`.
+    relative (scale-free: no absolute tolerance), by Brent's method
+    (:func:`~ude_design.design.scalar.brent_root`).
     Where the ends do not bracket a sign change (a crossing the grid saw in a quantity
     sampled on either side of a touching point), the bracket is halved towards the end
     whose sign the midpoint does not share, as a plain bisection would."""
-    from scipy.optimize import brentq
-
     fa, fb = f(a), f(b)
     if fa == 0:
         return a
     if fb == 0:
         return b
     if (fa > 0) != (fb > 0):
-        return float(brentq(f, a, b, xtol=1e-300, rtol=1e-12, maxiter=200))
+        return brent_root(f, a, b, xtol=1e-300, rtol=1e-12, maxiter=200)
     for _ in range(60):
         mid = 0.5 * (a + b)
         fm = f(mid)
@@ -842,7 +842,6 @@ def _peak(f, w, vals) -> float:
     refined by a bounded scalar search (Brent, in log w) between its grid neighbours,
     to 1e-10 relative in w. A grid alone misses a sharp resonance's top by up to its
     spacing (a DC motor's peak |S|: 29.67 on 2000 points, 30.16 refined)."""
-    import scipy.optimize
     vals = np.asarray(vals, float)
     if not vals.size or not np.any(np.isfinite(vals)):
         return float("nan")
@@ -850,11 +849,10 @@ def _peak(f, w, vals) -> float:
     best = float(vals[k])
     lo, hi = w[max(k - 1, 0)], w[min(k + 1, len(w) - 1)]
     if hi > lo:
-        res = scipy.optimize.minimize_scalar(lambda lw: -f(float(np.exp(lw))),
-                                             bounds=(np.log(lo), np.log(hi)), method="bounded",
-                                             options={"xatol": 1e-10})
-        if np.isfinite(res.fun):
-            best = max(best, float(-res.fun))
+        _, low = brent_minimum(lambda lw: -f(math.exp(lw)), math.log(lo), math.log(hi),
+                               xatol=1e-10)
+        if np.isfinite(low):
+            best = max(best, -low)
     return best
 
 
@@ -1535,7 +1533,7 @@ def _close_sets(a, b, rel=1e-6) -> bool:
     if not (np.isfinite(A).all() and np.isfinite(B).all()):
         return False
     cost = np.abs(A[:, None] - B[None, :])
-    r, k = linear_sum_assignment(cost)
+    r, k = min_cost_assignment(cost)
     scale = max(1.0, float(np.max(np.abs(A))))
     if np.all(cost[r, k] <= rel * scale):
         return True

@@ -54,8 +54,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.optimize import minimize_scalar
 
+from ..design.scalar import brent_minimum, brent_root
 from ..design.stability import (UNSTABLE_MARGINS, StateMatrices, _at_dc, _freq, _freq_z,
                                 _model, discrete_loop_at_input, loop_at_input)
 from .figures import with_unit
@@ -265,10 +265,10 @@ def _peak_s(L, w):
     k = int(np.argmax(S))
     lo, hi = math.log10(w[max(k - 1, 0)]), math.log10(w[min(k + 1, len(w) - 1)])
     if hi > lo:
-        r = minimize_scalar(lambda lw: -abs(1.0 / (1.0 + _resp(L, [10 ** lw])[0])),
-                            bounds=(lo, hi), method="bounded", options={"xatol": 1e-10})
-        if -r.fun >= S[k]:
-            return float(-r.fun), float(10 ** r.x)
+        x, low = brent_minimum(lambda lw: -abs(1.0 / (1.0 + _resp(L, [10 ** lw])[0])),
+                               lo, hi, xatol=1e-10)
+        if -low >= S[k]:
+            return float(-low), float(10 ** x)
     return float(S[k]), float(w[k])
 
 
@@ -281,7 +281,6 @@ def _grid_crossings(L, w):
     the grid ends at the Nyquist frequency, where ``z = -1`` and ``L`` is real: a
     phase crossover when negative.
     """
-    from scipy.optimize import brentq
     lw = np.log10(w)
     H = _resp(L, w)
 
@@ -290,13 +289,13 @@ def _grid_crossings(L, w):
     gm, wpc, pm, wgc = [], [], [], []
     mag = np.abs(H) - 1.0
     for k in np.nonzero(np.sign(mag[:-1]) * np.sign(mag[1:]) < 0)[0]:
-        x = brentq(lambda v: abs(at(v)) - 1.0, lw[k], lw[k + 1], xtol=1e-13)
+        x = brent_root(lambda v: abs(at(v)) - 1.0, lw[k], lw[k + 1], xtol=1e-13)
         ph = float(np.degrees(np.angle(at(x))))
         pm.append(ph + 180.0 if ph <= 0 else ph - 180.0)
         wgc.append(10 ** x)
     im = H.imag
     for k in np.nonzero(np.sign(im[:-1]) * np.sign(im[1:]) < 0)[0]:
-        x = brentq(lambda v: at(v).imag, lw[k], lw[k + 1], xtol=1e-13)
+        x = brent_root(lambda v: at(v).imag, lw[k], lw[k + 1], xtol=1e-13)
         h = at(x)
         if np.isfinite(h) and h.real < 0 and abs(h.imag) <= 1e-6 * abs(h):
             gm.append(1.0 / abs(h))

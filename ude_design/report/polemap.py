@@ -31,8 +31,8 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib.lines import Line2D
-from scipy.optimize import linear_sum_assignment
 
+from ..design.assignment import min_cost_assignment
 from ..design.stability import sampled_eigvals
 from ..errors import DesignError
 from .eigensets import REQUESTED, SetStyle, eigenvalue_sets, min_damping
@@ -87,7 +87,7 @@ def pair_sets(a, b) -> list:
     if not len(a) or not len(b):
         return []
     A, B = np.asarray(a, complex), np.asarray(b, complex)
-    r, k = linear_sum_assignment(np.abs(A[:, None] - B[None, :]))
+    r, k = min_cost_assignment(np.abs(A[:, None] - B[None, :]))
     return [(complex(A[i]), complex(B[j])) for i, j in zip(r, k)]
 
 
@@ -281,7 +281,7 @@ def tmax_loop(stability):
 
 
 def _track(prev: np.ndarray, new: np.ndarray) -> np.ndarray:
-    r, k = linear_sum_assignment(np.abs(prev[:, None] - new[None, :]))
+    r, k = min_cost_assignment(np.abs(prev[:, None] - new[None, :]))
     out = np.empty(len(prev), complex)       # real at one T may be complex at the next
     out[r] = new[k]
     return out

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
+
 import pytest
 import sympy as sp
 
@@ -394,3 +396,23 @@ def test_an_outputs_own_unit_is_the_one_the_c_library_and_figures_use(tmp_path):
                        output_names=["level"], units={"x": "cm", "level": "mm"})
     from ude_design.design.structures.base import output_doc
     assert output_unit(named, 0) == "mm" and output_doc(named, 0, 1).endswith("(mm/s)")
+
+
+def test_plant_functions_are_built_once_per_plant_and_keywords():
+    from ude_design.model.equilibrium import plant_functions
+    from ude_design.model.plantfile import load_plant_file
+    p1, p2 = load_plant_file("wing-rock").plant, load_plant_file("wing-rock").plant
+    assert p1 is not p2 and p1 == p2
+    f = plant_functions(p1, "nominal")
+    assert plant_functions(p2, "nominal") is f                       # equal plants share
+    assert plant_functions(p1, "true") is not f
+    assert plant_functions(p1, "nominal", input_scale=2.0) is not f
+    name = p1.parameters[0].name
+    v = plant_functions(p1, "nominal", values={name: 3.0})
+    assert v is not f and plant_functions(p1, "nominal", values={name: 3}) is v
+    # and each answers for its own keywords: twice the input gain doubles dF/du
+    x0 = [float(c) for c in p1.operating_point]
+    u0 = [float(c) for c in p1.operating_input]
+    B1 = f.jacobians(x0, u0)[1]
+    B2 = plant_functions(p1, "nominal", input_scale=2.0).jacobians(x0, u0)[1]
+    assert np.allclose(B2, 2 * B1, rtol=1e-14, atol=0) and np.any(B1 != 0)

@@ -27,7 +27,8 @@ sampled separately, see :mod:`ude_design.design.stability`), so each method is a
     is Euler's (``A_d = I + T A_c``), which turns it back into ``x_next`` exactly at
     the design's ``T``; at another ``T`` the controller is redesigned first.
 
-``exact_pair`` gives rationals (for code); ``numeric_pair`` floats (for scans).
+``exact_pair`` gives rationals (for code); ``numeric_pair`` floats (for scans), and
+``numeric_pair_each`` the floats at many sample times at once.
 """
 
 from __future__ import annotations
@@ -41,7 +42,8 @@ import sympy as sp
 
 from ..errors import DesignError
 
-__all__ = ["METHODS", "EMULATIONS", "exact_pair", "numeric_pair"]
+__all__ = ["METHODS", "EMULATIONS", "exact_pair", "numeric_pair", "numeric_pair_each",
+           "expm_scaled", "expm_scaled_each"]
 
 #: The emulations of a continuous design.
 EMULATIONS = ("euler", "tustin", "zoh", "rk4")
@@ -90,27 +92,39 @@ def exact_pair(A: sp.Matrix, T, method: str) -> tuple[sp.Matrix, sp.Matrix]:
 
 def numeric_pair(A: np.ndarray, T: float, method: str) -> tuple[np.ndarray, np.ndarray]:
     """``(A_d, B_d)`` in floating point (for stability scans over ``T``)."""
+    Ad, Bd = numeric_pair_each(A, [T], method)
+    return Ad[0], Bd[0]
+
+
+def numeric_pair_each(A: np.ndarray, Ts, method: str) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`numeric_pair` at every sample time of ``Ts`` at once: ``(A_d, B_d)`` stacked,
+    each of shape ``(len(Ts), n, n)`` (a scan over ``T`` in a few array operations
+    instead of one call per point)."""
     _check(method)
+    A = np.asarray(A, float)
+    T = np.asarray(Ts, float).reshape(-1, 1, 1)
     n = A.shape[0]
     I = np.eye(n)
     if method in ("euler", "exact"):
         return I + T * A, T * I
     if method == "rk4":
-        Ad, Bd, P = np.zeros((n, n)), np.zeros((n, n)), I
+        Ad, Bd = np.zeros((T.shape[0], n, n)), np.zeros((T.shape[0], n, n))
+        P = np.broadcast_to(I, Ad.shape)
+        TA = T * A
         for j in range(5):
-            Ad += P / factorial(j)
+            Ad = Ad + P / factorial(j)
             if j < 4:
-                Bd += T * P / factorial(j + 1)
-            P = P @ (T * A)
+                Bd = Bd + T * P / factorial(j + 1)
+            P = P @ TA
         return Ad, Bd
     if method == "tustin":
         M = np.linalg.inv(I - T * A / 2)
         return M @ (I + T * A / 2), M * T
     aug = np.zeros((2 * n, 2 * n))
-    aug[:n, :n] = A * T
-    aug[:n, n:] = I * T
-    E = expm_scaled(aug)
-    return E[:n, :n], E[:n, n:]
+    aug[:n, :n] = A
+    aug[:n, n:] = I
+    E = expm_scaled_each(aug, T.ravel())
+    return E[:, :n, :n], E[:, :n, n:]
 
 
 def expm_scaled(M: np.ndarray) -> np.ndarray:
@@ -125,14 +139,30 @@ def expm_scaled(M: np.ndarray) -> np.ndarray:
     balanced one keeps them to rounding (tests/test_scale.py checks it against 60-digit
     mpmath). The balancing is exact (powers of 2), so nothing is lost in the transform.
     """
+    return expm_scaled_each(M, [1.0])[0]
+
+
+def expm_scaled_each(M: np.ndarray, ts) -> np.ndarray:
+    """``e^(M t)`` for every ``t`` of ``ts``, stacked ``(len(ts), n, n)``: :func:`expm_scaled`
+    with the balancing of ``M`` computed once. Balancing commutes with the scalar
+    ``t`` (it equalises ratios of row and column norms, and its factors are powers of
+    2), so ``e^(M t) = D e^(B t) D^-1`` with the same ``D`` at every ``t``. A ``t`` at
+    which ``M t`` overflows gives a matrix of ``inf``."""
     M = np.asarray(M, float)
+    t = np.asarray(ts, float).ravel()
+    n = M.shape[0] if M.ndim == 2 else 0
+    out = np.full((t.size, n, n), np.inf)
     if M.size == 0:
-        return np.zeros((0, 0))
+        return np.zeros((t.size, 0, 0))
     if not np.all(np.isfinite(M)):
-        return np.full(M.shape, np.inf)
+        return out
     B, (d, _perm) = scipy.linalg.matrix_balance(M, permute=False, separate=True)
-    E = scipy.linalg.expm(B)
-    return (d[:, None] * E) / d[None, :]
+    with np.errstate(over="ignore", invalid="ignore"):
+        Bt = B[None, :, :] * t[:, None, None]
+    ok = np.all(np.isfinite(Bt), axis=(1, 2))
+    if np.any(ok):
+        out[ok] = d[None, :, None] * scipy.linalg.expm(Bt[ok]) / d[None, None, :]
+    return out
 
 
 # --------------------------------------------------------------------------- step

@@ -33,7 +33,8 @@ import numpy as np
 import sympy as sp
 
 from ..model.bridge import to_casadi
-from ..model.equilibrium import PlantFunctions, output_equilibrium, parameter_values
+from ..model.equilibrium import (PlantFunctions, output_equilibrium, parameter_values,
+                                 plant_functions)
 from ..model.program import Program
 from ..model.scales import input_scales, state_scales
 from . import structures
@@ -151,7 +152,7 @@ def loop_equilibrium(design, which: str = "nominal", *, values: Mapping | None =
     plant = design.plant
     n, m = plant.n, plant.m
     frozen = which == "true" and plant.time_varying
-    pf = plant_fns or PlantFunctions(plant, which, values=values, input_scale=input_scale, t=0.0)
+    pf = plant_fns or plant_functions(plant, which, values=values, input_scale=input_scale)
     ctrl = ctrl or ControllerFunctions(design)
     meas_fn = measurement_function(design, which, values=values)
     r0 = _operating_reference(design)

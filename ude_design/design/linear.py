@@ -188,10 +188,10 @@ def linear_controller_at(design, point, ctrl=None) -> LinearController:
 def linear_plant_at(design, point, *, values=None, input_scale: float = 1.0, plant_fns=None,
                     meas_fn=None) -> LinearPlant:
     """The plant (``point.which``, ``values``, ``input_scale``) linearised at ``point``."""
-    from ..model.equilibrium import PlantFunctions
+    from ..model.equilibrium import plant_functions
     from .equilibrium import measurement_function
-    pf = plant_fns or PlantFunctions(design.plant, point.which, values=values,
-                                     input_scale=input_scale, t=0.0)
+    pf = plant_fns or plant_functions(design.plant, point.which, values=values,
+                                      input_scale=input_scale)
     mf = meas_fn or measurement_function(design, point.which, values=values)
     x = np.array(point.x, float)
     A, B, _ = pf.jacobians(x, np.array(point.u, float))

@@ -52,7 +52,7 @@ from ..errors import DesignError, require
 from ..model.analysis import UdeDesignWarning
 from . import structures
 from .assignment import min_cost_assignment
-from .discretize import EMULATIONS, expm_scaled, numeric_pair
+from .discretize import EMULATIONS, expm_scaled_each, numeric_pair_each
 from .hinf import peak_gain
 from .scalar import brent_minimum, brent_root
 from .equilibrium import ControllerFunctions, LoopPoint, loop_equilibrium
@@ -278,26 +278,33 @@ def discrete_closed_loop(ctrl, plant, T: float, method: str, delay_samples: int 
     ``[u_(k-1); ...; u_(k-d)]``. The controller's own ``u_applied`` is the control
     it computed (it does not see the delay).
     """
+    return discrete_closed_loop_each(ctrl, plant, [T], method, delay_samples)[0]
+
+
+def discrete_closed_loop_each(ctrl, plant, Ts, method: str, delay_samples: int = 0) -> np.ndarray:
+    """:func:`discrete_closed_loop` at every sample time of ``Ts``, stacked
+    ``(len(Ts), N, N)``."""
     n, nu = plant.B.shape
     ns = ctrl.A.shape[0]
     M = plant.M
-    Phi, Gam, Ak, Bk = _sampled_parts(ctrl, plant, T, method)
+    Phi, Gam, Ak, Bk = _sampled_parts_each(ctrl, plant, Ts, method)
+    K = Phi.shape[0]
     k = int(delay_samples)
     if k <= 0:
-        top = np.hstack([Phi + Gam @ ctrl.Dm @ M, Gam @ ctrl.C])
-        bot = np.hstack([Bk @ M, Ak])
-        return np.vstack([top, bot])
+        top = np.concatenate([Phi + Gam @ ctrl.Dm @ M, Gam @ ctrl.C], axis=2)
+        bot = np.concatenate([Bk @ M, Ak], axis=2)
+        return np.concatenate([top, bot], axis=1)
     N = n + ns + k * nu
-    D = np.zeros((N, N))
+    D = np.zeros((K, N, N))
     ub = n + ns                                   # u_(k-1) starts here; u_(k-d) is the last block
-    D[:n, :n] = Phi
-    D[:n, ub + (k - 1) * nu:ub + k * nu] = Gam
-    D[n:n + ns, :n] = Bk @ M
-    D[n:n + ns, n:n + ns] = Ak
-    D[ub:ub + nu, :n] = ctrl.Dm @ M               # the new control u_k
-    D[ub:ub + nu, n:n + ns] = ctrl.C
+    D[:, :n, :n] = Phi
+    D[:, :n, ub + (k - 1) * nu:ub + k * nu] = Gam
+    D[:, n:n + ns, :n] = Bk @ M
+    D[:, n:n + ns, n:n + ns] = Ak
+    D[:, ub:ub + nu, :n] = ctrl.Dm @ M            # the new control u_k
+    D[:, ub:ub + nu, n:n + ns] = ctrl.C
     for j in range(1, k):                         # shift the held controls
-        D[ub + j * nu:ub + (j + 1) * nu, ub + (j - 1) * nu:ub + j * nu] = np.eye(nu)
+        D[:, ub + j * nu:ub + (j + 1) * nu, ub + (j - 1) * nu:ub + j * nu] = np.eye(nu)
     return D
 
 
@@ -327,15 +334,27 @@ def sampled_eigvals(ctrl, plant, T: float, method: str, delay_samples: int = 0, 
     """The eigenvalues of :func:`discrete_closed_loop`, computed in the units of
     :func:`_loop_scaling` (a similarity: the same eigenvalues, to rounding; ``scaling``:
     that function's answer for this loop, which does not depend on ``T``, given by a
-    caller that asks at many sample times)."""
+    caller that asks at many sample times). A loop whose matrix is not finite (the
+    plant's exponential overflowed) gives ``[inf]``."""
+    return sampled_eigvals_each(ctrl, plant, [T], method, delay_samples, scaling=scaling)[0]
+
+
+def sampled_eigvals_each(ctrl, plant, Ts, method: str, delay_samples: int = 0, *,
+                         scaling: np.ndarray | None = None) -> list:
+    """:func:`sampled_eigvals` at every sample time of ``Ts``: one stacked exponential and
+    one stacked eigenvalue call for the whole scan."""
     with np.errstate(over="ignore", invalid="ignore"):
-        D = discrete_closed_loop(ctrl, plant, T, method, delay_samples)
-    if not D.size:
-        return np.zeros(0, complex)
-    if not np.all(np.isfinite(D)):
-        return np.array([np.inf], complex)
+        D = discrete_closed_loop_each(ctrl, plant, Ts, method, delay_samples)
+    if not D.shape[1]:
+        return [np.zeros(0, complex) for _ in range(D.shape[0])]
+    ok = np.all(np.isfinite(D), axis=(1, 2))
     d = _loop_scaling(ctrl, plant, delay_samples) if scaling is None else scaling
-    return np.linalg.eigvals(D * d[None, :] / d[:, None])
+    out = [np.array([np.inf], complex)] * D.shape[0]
+    if np.any(ok):
+        z = np.linalg.eigvals(D[ok] * d[None, None, :] / d[None, :, None])
+        for i, zi in zip(np.flatnonzero(ok), z):
+            out[i] = zi
+    return out
 
 
 def _sampled_rho(ctrl, plant, T: float, method: str, delay_samples: int = 0, *,
@@ -369,6 +388,11 @@ def _per_decade(lo: float, hi: float, per: int) -> np.ndarray:
     return np.logspace(np.log10(lo), np.log10(hi), n)
 
 
+#: Sample times a largest-stable-T scan evaluates in one stacked call (the scan stops at
+#: its first unstable point, so a chunk costs at most this many points past it).
+_SCAN_CHUNK = 32
+
+
 def _max_stable_T(ctrl, plant, method: str, continuous_stable: bool | None,
                   rates=None, per_decade: int = 20, delay: int = 0) -> float:
     """The largest stable sample time of ``method`` (``ctrl``: a controller, or a function
@@ -390,18 +414,25 @@ def _max_stable_T(ctrl, plant, method: str, continuous_stable: bool | None,
         except DesignError:             # an exact redesign refused there (aliasing modes)
             return float("inf")
         return _sampled_rho(c, plant, T, method, delay, scaling=scaling)
+    def rho_each(Ts):
+        if callable(ctrl):              # a redesign per T: one at a time, stop at the first
+            return [rho_at(Ts[0])]
+        zs = sampled_eigvals_each(ctrl, plant, Ts, method, delay, scaling=scaling)
+        return [float(np.max(np.abs(z))) if z.size else 0.0 for z in zs]
     grid = _per_decade(1e-4 / w_hi, 1e4 / w_lo, per_decade)
-    last_ok = None
-    for T in grid:
-        if rho_at(T) < 1.0 - 1e-12:
-            last_ok = T
-        else:
-            break
-    else:
+    first_bad = None
+    i = 0
+    while i < len(grid) and first_bad is None:
+        rhos = rho_each(grid[i:i + _SCAN_CHUNK])
+        bad = [j for j, r in enumerate(rhos) if not r < 1.0 - 1e-12]
+        if bad:
+            first_bad = i + bad[0]
+        i += len(rhos)
+    if first_bad is None:
         return float(grid[-1])          # stable at every sample time searched
-    if last_ok is None:
+    if first_bad == 0:
         return 0.0
-    lo, hi = last_ok, T
+    lo, hi = grid[first_bad - 1], grid[first_bad]
     for _ in range(50):
         # the answer is lo to 6 significant digits: once both ends round alike, every
         # point between them does too (rounding is monotonic), and so would the end of
@@ -673,20 +704,23 @@ def noise_to_u(ctrl, plant, *, raw: bool = False) -> control.StateSpace:
 def _sampled_parts(ctrl, plant, T: float, method: str):
     """``Phi, Gam`` (plant, ZOH) and the controller's ``A_k = A_d + B_d B_u C``, ``B_k =
     B_d (B_m + B_u D_m)`` (``u_applied = u`` inside the controller)."""
+    return tuple(x[0] for x in _sampled_parts_each(ctrl, plant, [T], method))
+
+
+def _sampled_parts_each(ctrl, plant, Ts, method: str):
+    """:func:`_sampled_parts` at every sample time of ``Ts``, each part stacked."""
     n, nu = plant.B.shape
     aug = np.zeros((n + nu, n + nu))
-    aug[:n, :n] = plant.A * T
-    aug[:n, n:] = plant.B * T
-    E = expm_scaled(aug)
-    Phi, Gam = E[:n, :n], E[:n, n:]
+    aug[:n, :n] = plant.A
+    aug[:n, n:] = plant.B
+    E = expm_scaled_each(aug, Ts)
+    Phi, Gam = E[:, :n, :n], E[:, :n, n:]
+    K = E.shape[0]
     ns = ctrl.A.shape[0]
-    if ns:
-        Ad, Bd = numeric_pair(ctrl.A, T, method)
-    else:
-        Ad, Bd = np.zeros((0, 0)), np.zeros((0, 0))
-    Ak = Ad + Bd @ ctrl.Bu @ ctrl.C if ns else np.zeros((0, 0))
-    Bk = Bd @ (ctrl.Bm + ctrl.Bu @ ctrl.Dm) if ns else np.zeros((0, ctrl.Dm.shape[1]))
-    return Phi, Gam, Ak, Bk
+    if not ns:
+        return Phi, Gam, np.zeros((K, 0, 0)), np.zeros((K, 0, ctrl.Dm.shape[1]))
+    Ad, Bd = numeric_pair_each(ctrl.A, Ts, method)
+    return Phi, Gam, Ad + Bd @ ctrl.Bu @ ctrl.C, Bd @ (ctrl.Bm + ctrl.Bu @ ctrl.Dm)
 
 
 def _sampled_controller(ctrl, plant, T: float, method: str, delay: int = 0):

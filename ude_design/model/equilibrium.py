@@ -22,6 +22,7 @@ are recognised and refined rather than refused.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Mapping
@@ -137,9 +138,21 @@ def parameter_values(plant: Plant, which: str = "nominal", *, values: Mapping | 
     return subs
 
 
-def plant_functions(plant: Plant, which: str = "nominal", **kw) -> PlantFunctions:
-    """:class:`PlantFunctions` (see there for the keywords)."""
-    return PlantFunctions(plant, which, **kw)
+def plant_functions(plant: Plant, which: str = "nominal", *, values: Mapping | None = None,
+                    input_scale: float = 1.0, t: float = 0.0) -> PlantFunctions:
+    """:class:`PlantFunctions` (see there for the keywords), built once per plant and
+    keywords: the stages ask for the same functions many times (the scales, each loop
+    equilibrium, each linearisation), and building them translates the plant's SymPy
+    expressions to CasADi again. A :class:`~ude_design.model.plant.Plant` is frozen and
+    compares by value, so equal plants share one entry; the 64 most recent are kept."""
+    key = tuple(sorted((str(k), float(v)) for k, v in values.items())) if values else ()
+    return _plant_functions(plant, which, key, float(input_scale), float(t))
+
+
+@functools.lru_cache(maxsize=64)
+def _plant_functions(plant: Plant, which: str, values: tuple, input_scale: float,
+                     t: float) -> PlantFunctions:
+    return PlantFunctions(plant, which, values=dict(values) or None, input_scale=input_scale, t=t)
 
 
 def _rel_residual(F: np.ndarray, size: np.ndarray, floor: float) -> float:

@@ -45,11 +45,11 @@ __all__ = ["state_scales", "input_scales", "plant_rate", "output_scales", "time_
 
 
 def _jacobians(plant):
-    from .equilibrium import PlantFunctions
+    from .equilibrium import plant_functions
     x0 = np.array([float(v) for v in plant.operating_point])
     u0 = np.array([float(v) for v in plant.operating_input])
     try:
-        A, B, _ = PlantFunctions(plant, "nominal").jacobians(x0, u0)
+        A, B, _ = plant_functions(plant, "nominal").jacobians(x0, u0)
     except Exception:                                   # noqa: BLE001 - a domain error at x0
         return None, None
     if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):

@@ -168,3 +168,56 @@ def test_run_on_the_board_fails_a_step_that_cannot_finish(capsys, tmp_path):
     summary = json.loads((tmp_path / "n" / "summary.json").read_text())
     assert code == 0 and summary["verdict"] == "PASS", summary["reasons"]
     assert summary["notes"] and summary["notes"][0].startswith("CPU load not judged")
+
+
+# ------------------------------------------- the console command's exit (cli.entry)
+def _entry(tmp_path, prelude: str, *argv: str):
+    """``cli.entry()`` in a fresh interpreter with ``argv``, after ``prelude`` (code
+    that may wrap ``cli.main``)."""
+    import subprocess
+    import sys
+    code = ("import sys\nfrom ude_design import cli\n" + prelude +
+            f"\nsys.argv = ['ude-design', *{list(argv)!r}]\ncli.entry()\n")
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=300, cwd=tmp_path)
+
+
+def test_entry_exits_with_main_code_and_complete_output(tmp_path, capsys):
+    import json
+    proc = _entry(tmp_path, "", "design", "wing-rock", "--json")
+    assert proc.returncode == 0, proc.stderr
+    code, out, _ = _run(capsys, "design", "wing-rock", "--json")
+    assert code == 0
+    # the whole object, flushed before the exit, the same as in process
+    assert json.loads(proc.stdout) == json.loads(out)
+    proc = _entry(tmp_path, "", "design", "no_such_file.toml")
+    assert proc.returncode == 2 and proc.stdout == ""
+    assert proc.stderr.startswith("error: ") and proc.stderr.count("\n") == 1
+
+
+def test_entry_runs_the_exit_handlers_registered_during_the_run(tmp_path):
+    # a temporary folder left to its finaliser, and an exit handler of the run's own
+    prelude = (
+        "import atexit, tempfile, pathlib\n"
+        "_main = cli.main\n"
+        "def main(argv=None):\n"
+        "    global _keep\n"
+        "    _keep = tempfile.TemporaryDirectory(dir='.')\n"
+        "    pathlib.Path(_keep.name, 'f').write_text('x')\n"
+        "    atexit.register(lambda: pathlib.Path('handler_ran').write_text('yes'))\n"
+        "    return _main(argv)\n"
+        "cli.main = main\n")
+    proc = _entry(tmp_path, prelude, "--version")
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith("ude-design ")
+    assert (tmp_path / "handler_ran").read_text() == "yes"
+    assert [p.name for p in tmp_path.iterdir()] == ["handler_ran"]    # the folder is gone
+
+
+def test_entry_leaves_an_escaped_error_to_python(tmp_path):
+    prelude = ("def main(argv=None):\n"
+               "    raise RuntimeError('boom')\n"
+               "cli.main = main\n")
+    proc = _entry(tmp_path, prelude, "--version")
+    assert proc.returncode == 1
+    assert "RuntimeError: boom" in proc.stderr and "Traceback" in proc.stderr

@@ -1,8 +1,6 @@
 """``python -m ude_design``: the ``ude-design`` command (same verbs, same exit codes)."""
 
-import sys
-
-from .cli import main
+from .cli import entry
 
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

@@ -1026,5 +1026,46 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
 
 
+#: The exit code of :func:`entry`'s run, once :func:`main` has returned it.
+_EXIT_CODE: list = []
+
+
+def _exit_without_teardown() -> None:
+    """The last exit handler of the ``ude-design`` process: once :func:`main` has
+    returned, flush the standard streams and end the process without the interpreter's
+    teardown (module by module, the objects of SymPy, CasADi, SciPy and Matplotlib
+    freed one at a time: 0.15-0.35 s, against a 1 s ``design``).
+
+    :func:`entry` registers it before :func:`main` runs, so every handler registered
+    later (temporary folders, child processes, figure managers) runs before it, as
+    exit handlers run last registered first; the logging module's, registered when it
+    was imported, is called here. Every file a verb writes is closed by then. Without
+    a code (an interrupt, or an error that escaped :func:`main`) the exit is Python's
+    own, traceback included.
+    """
+    if not _EXIT_CODE:
+        return
+    if "logging" in sys.modules:
+        sys.modules["logging"].shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):       # a closed pipe or stream: nothing to keep
+            pass
+    os._exit(_EXIT_CODE[0])
+
+
+def entry() -> None:
+    """The ``ude-design`` console command (and ``python -m ude_design``): :func:`main`
+    on ``sys.argv``, its code as the process's exit status, and an exit that skips the
+    interpreter's teardown (:func:`_exit_without_teardown`). A program calling the
+    tool from Python calls :func:`main`, which returns the code and exits nothing."""
+    import atexit
+    atexit.register(_exit_without_teardown)
+    code = main()
+    _EXIT_CODE.append(code)
+    sys.exit(code)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    entry()

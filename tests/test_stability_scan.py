@@ -142,3 +142,25 @@ def test_chunked_scan_gives_the_sequential_answer(loop):
     if name == "wing-rock":
         # its first unstable point lies past the first chunk: the chunks' seam is crossed
         assert deep
+
+
+def test_a_loop_lapack_cannot_solve_is_nan_and_spares_the_others(loop, monkeypatch):
+    ctrl, plant, delay, _ = loop
+    Ts = np.array([1e-4, 2e-4, 3e-4])
+    good = sampled_eigvals_each(ctrl, plant, Ts, "euler", delay)
+    real = np.linalg.eigvals
+    calls = []
+
+    def eigvals(M):                   # LAPACK fails on the stack and on its second loop
+        calls.append(np.ndim(M))
+        if np.ndim(M) == 3 or len(calls) == 3:
+            raise np.linalg.LinAlgError("Eigenvalues did not converge")
+        return real(M)
+    monkeypatch.setattr(np.linalg, "eigvals", eigvals)
+    got = sampled_eigvals_each(ctrl, plant, Ts, "euler", delay)
+    assert np.all(np.isnan(got[1]))
+    for k in (0, 2):
+        assert np.array_equal(np.sort_complex(got[k]), np.sort_complex(good[k]))
+    calls.clear()
+    with pytest.raises(np.linalg.LinAlgError):       # one sample time: the error stays
+        sampled_eigvals_each(ctrl, plant, Ts[:1], "euler", delay)

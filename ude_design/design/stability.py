@@ -28,9 +28,9 @@
    over frequency of the gain from measurement noise to ``u``. The headline ones
    (``Stability.margins``, the checks) are the sampled loop's, on ``z = e^(j w T)``
    up to the Nyquist frequency ``pi/T``; the continuous loop's are beside them
-   (``Stability.margins_continuous``). Crossings are refined by Brent's method (:mod:`ude_design.design.scalar`); the peaks
-   are certified exact by the Hamiltonian level-set test
-   (:mod:`ude_design.design.hinf`).
+   (``Stability.margins_continuous``). Crossings are refined by Brent's method
+   (:mod:`ude_design.design.scalar`); the peaks are certified exact by the
+   Hamiltonian level-set test (:mod:`ude_design.design.hinf`).
 
 The implemented estimator of ``observer_iol_udem`` has the characteristic
 polynomial ``s det(sI - A_p + L C_p) + beta_lam/tau`` (order 1), not
@@ -350,10 +350,25 @@ def sampled_eigvals_each(ctrl, plant, Ts, method: str, delay_samples: int = 0, *
     ok = np.all(np.isfinite(D), axis=(1, 2))
     d = _loop_scaling(ctrl, plant, delay_samples) if scaling is None else scaling
     out = [np.array([np.inf], complex)] * D.shape[0]
-    if np.any(ok):
-        z = np.linalg.eigvals(D[ok] * d[None, None, :] / d[None, :, None])
-        for i, zi in zip(np.flatnonzero(ok), z):
-            out[i] = zi
+    idx = np.flatnonzero(ok)
+    if not idx.size:
+        return out
+    Dsc = D[idx] * d[None, None, :] / d[None, :, None]
+    try:
+        z = list(np.linalg.eigvals(Dsc))
+    except np.linalg.LinAlgError:
+        if D.shape[0] == 1:
+            raise
+        # one sample time's loop (far past the stable range, entries near overflow)
+        # defeats LAPACK: it alone is NaN, and the others keep their spectra
+        z = []
+        for M in Dsc:
+            try:
+                z.append(np.linalg.eigvals(M))
+            except np.linalg.LinAlgError:
+                z.append(np.array([np.nan], complex))
+    for i, zi in zip(idx, z):
+        out[i] = zi
     return out
 
 
@@ -399,7 +414,9 @@ def _max_stable_T(ctrl, plant, method: str, continuous_stable: bool | None,
     of ``T`` giving the controller at that sample time, for discrete-native structures).
 
     Searched from ``1e-4 / w_hi`` to ``1e4 / w_lo`` (``rates``, :func:`loop_rates`),
-    ``per_decade`` points a decade, then bisected."""
+    ``per_decade`` points a decade, up to the first unstable point, then bisected. The
+    grid is evaluated :data:`_SCAN_CHUNK` points per stacked call
+    (:func:`sampled_eigvals_each`); a redesign per ``T`` one point at a time."""
     if not continuous_stable:
         return 0.0
     at = ctrl if callable(ctrl) else (lambda T: ctrl)
@@ -414,6 +431,7 @@ def _max_stable_T(ctrl, plant, method: str, continuous_stable: bool | None,
         except DesignError:             # an exact redesign refused there (aliasing modes)
             return float("inf")
         return _sampled_rho(c, plant, T, method, delay, scaling=scaling)
+
     def rho_each(Ts):
         if callable(ctrl):              # a redesign per T: one at a time, stop at the first
             return [rho_at(Ts[0])]

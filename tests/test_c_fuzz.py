@@ -76,6 +76,12 @@ def test_contract_holds_under_fuzzing(fuzzed, cfg):
         assert st[key] > 0, key
     if r.structure != "iol" and not r.structure.endswith("tdc"):
         assert st["restarts"] > 0
+    if r.structure != "iol":                     # iol has no init_bumpless
+        assert st["init_bumpless"] > 0
+        if r.name == "fz_pend":                  # the plant with actuator limits
+            assert st["clamped"] > 0
+    else:
+        assert st["init_bumpless"] == 0
     if r.structure in ("iol", "iol_ude", "iol_udem", "observer_iol_udem"):
         # their init(meas) is finite for every finite meas, so the restart always takes
         # (a TDC's init of an absurd measurement can overflow: the restart waits then,
@@ -92,6 +98,10 @@ MUTATIONS = {
     # the restart never happens: ERR_NUMERIC latches
     "no restart": ("s->numeric_run >= (unsigned long)(FZ_PEND_RESTART_AT)",
                    "s->numeric_run >= 100000000UL"),
+    # init_bumpless clamps u_applied without saying so
+    "clamp not reported": ("rc |= FZ_PEND_CLAMPED;", ";"),
+    # init_bumpless leaves a fault count behind
+    "bumpless start with faults": ("    (void)rb;\n    s->faults = 0UL;", "    (void)rb;\n    s->faults = 1UL;"),
 }
 
 

@@ -2,14 +2,18 @@
 
 :func:`fuzz_library` builds a generated library together with a C driver
 (``-fsanitize=address,undefined -fno-sanitize-recover=all``, the strict warning
-flags) and makes ``calls`` calls of ``init``, ``output``, ``update`` and ``step``
-with adversarial inputs: NaN, +-Inf, +-the largest finite value, +-1e35 (float)
+flags) and makes ``calls`` calls of ``init``, ``init_bumpless`` (where the library
+has it), ``output``, ``update`` and ``step`` with adversarial inputs: NaN, +-Inf, +-the largest finite value, +-1e35 (float)
 or +-1e305 (double), subnormals, -0.0, values a million times the sane range,
 in bursts (runs of 1 to 50 samples), with sane phases between them, ``update``
 with and without a preceding ``output`` and with bad ``u_applied``, ``d_hat``
 NULL or not, and re-initialisations. After every call the driver checks what
 the header promises:
 
+* ``init_bumpless``: ERR_MEAS alone for a non-finite ``meas0``, ERR_NUMERIC alone
+  for a non-finite ``u_applied`` or start, ``*s`` untouched then; otherwise
+  ``u_last`` is ``u_applied`` (clamped to the actuator limits, with CLAMPED exactly
+  when it was outside them) and the counters are 0;
 * return codes: the ERR_MEAS and ERR_REF bits are set exactly when an entry of
   ``meas`` / ``ref`` is not finite; no undefined bit; ERR_SINGULAR only for the
   structures that have ``det B(x)``; RESTARTED only with ERR_NUMERIC;
@@ -152,6 +156,7 @@ static long failures = 0;
 static long calls = 0;
 static long n_restart = 0, n_numeric = 0, n_meas = 0, n_ref = 0, n_singular = 0, n_ok = 0;
 static long n_bad_ua = 0, n_update_alone = 0, n_output = 0, n_init = 0, n_max_run = 0;
+static long n_bumpless = 0, n_clamped = 0;
 
 static void fail(const char *what)
 {
@@ -370,6 +375,59 @@ int main(int argc, char **argv)
                 fail("init failed other than ERR_NUMERIC, or touched *s");
             }
             after_restart = 0;
+        } else if (op < 4) {                            /* init_bumpless */
+#if @UNAME@_HAS_INIT_BUMPLESS
+            int outside = 0, i;
+            n_bumpless += 1;
+            fill(ua, UA_C, UA_W, NU, (rnd() % 4U) == 0U ? 1 : 0);
+            rc = @NAME@_init_bumpless(&s, meas, ua);
+            if (rc & ~(@UNAME@_ERR_MEAS | @UNAME@_ERR_NUMERIC | @UNAME@_CLAMPED)) {
+                fail("init_bumpless: a return bit the header does not allow");
+            }
+            if (!finite_n(meas, NMEAS)) {
+                if (rc != @UNAME@_ERR_MEAS || memcmp(&s, &before, sizeof s) != 0) {
+                    fail("init_bumpless with a non-finite meas0: not ERR_MEAS, or *s touched");
+                }
+            } else if (!finite_n(ua, NU)) {
+                if (rc != @UNAME@_ERR_NUMERIC || memcmp(&s, &before, sizeof s) != 0) {
+                    fail("init_bumpless with a non-finite u_applied: not ERR_NUMERIC, or *s touched");
+                }
+            } else if (rc & @UNAME@_ERR_NUMERIC) {
+                if (rc != @UNAME@_ERR_NUMERIC || memcmp(&s, &before, sizeof s) != 0) {
+                    fail("init_bumpless failed other than ERR_NUMERIC alone, or touched *s");
+                }
+            } else {
+                if (s.faults != 0UL || s.numeric_run != 0UL) {
+                    fail("init_bumpless OK but faults or numeric_run not 0");
+                }
+                for (i = 0; i < NU; ++i) {
+#ifdef SATURATED
+                    double lo = SAT_LO[i], hi = SAT_HI[i], v = (double)ua[i];
+                    double want = v < lo ? lo : (v > hi ? hi : v);
+                    outside |= v < lo || v > hi;
+                    /* the held input is the one applied, clamped to the limits */
+                    if (!((double)s.u_last[i] >= lo && (double)s.u_last[i] <= hi)
+                        || fabs((double)s.u_last[i] - want) > 1e-6 * (fabs(want) + 1e-30)) {
+                        fail("init_bumpless: u_last is not u_applied clamped to the limits");
+                    }
+#else
+                    if (s.u_last[i] != ua[i]) {
+                        fail("init_bumpless: u_last is not u_applied");
+                    }
+#endif
+                }
+                if (outside) {
+                    n_clamped += 1;
+                }
+                if (((rc & @UNAME@_CLAMPED) != 0) != (outside != 0)) {
+                    fail("init_bumpless: CLAMPED differs from u_applied being outside the limits");
+                }
+            }
+#else
+            n_init += 1;
+            rc = @NAME@_init(&s, meas);
+#endif
+            after_restart = 0;
         } else if (op < 12) {                           /* output alone */
             n_output += 1;
             rc = @NAME@_output(&s, meas, ref, u, (op & 1U) ? dh : NULL);
@@ -475,6 +533,7 @@ int main(int argc, char **argv)
     printf("STAT numeric %ld\nSTAT restarts %ld\nSTAT bad_u_applied %ld\n", n_numeric, n_restart, n_bad_ua);
     printf("STAT update_alone %ld\nSTAT output_alone %ld\nSTAT init %ld\nSTAT max_numeric_run %ld\n",
            n_update_alone, n_output, n_init, n_max_run);
+    printf("STAT init_bumpless %ld\nSTAT clamped %ld\n", n_bumpless, n_clamped);
     printf("STAT failures %ld\n", failures);
     return failures == 0 ? 0 : 1;
 }

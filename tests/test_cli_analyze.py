@@ -188,6 +188,6 @@ def test_console_script_is_declared():
     import tomllib
     from pathlib import Path
     doc = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())
-    assert doc["project"]["scripts"]["ude-design"] == "ude_design.cli:main"
+    assert doc["project"]["scripts"]["ude-design"] == "ude_design.cli:entry"
     scripts = {ep.name: ep.value for ep in metadata.entry_points(group="console_scripts")}
-    assert scripts.get("ude-design", "ude_design.cli:main") == "ude_design.cli:main"
+    assert scripts.get("ude-design", "ude_design.cli:entry") == "ude_design.cli:entry"

@@ -372,14 +372,18 @@ def test_exact_refusals():
                 discretization="exact")
 
 
-def test_aliasing_sample_time_is_refused():
-    """A plant mode with omega T = pi: the sampled pair (Phi, C) is not observable."""
+@pytest.mark.parametrize("unit", ["s", "ms"])
+def test_aliasing_sample_time_is_refused(unit):
+    """A plant mode with omega T = pi: the sampled pair (Phi, C) is not observable. The
+    refusal gives T in the plant's time unit."""
     osc = make_plant("osc", states=["y", "v"], inputs=["u"], outputs=["y"],
-                     dynamics={"y": "v", "v": "-400*y + u"})
-    with pytest.raises(DesignError, match="alias"):
+                     dynamics={"y": "v", "v": "-400*y + u"}, time_unit=unit)
+    T = float(np.pi / 20.0)
+    with pytest.raises(DesignError, match="alias") as exc:
         _design(osc, structure="observer_iol_eso", discretization="exact",
-                sample_time=float(np.pi / 20.0), outer={"poles": [-2.0, -2.0]},
+                sample_time=T, outer={"poles": [-2.0, -2.0]},
                 observer={"bandwidth": 10.0})
+    assert f"at T = {T:g} {unit} the sampled" in str(exc.value)
 
 
 def test_command_line_options(capsys):

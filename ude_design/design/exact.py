@@ -146,7 +146,7 @@ def _pair_float(a_bar, T: float, ext: int) -> tuple:
     return mpmath.matrix(E[:n, :n].tolist()), mpmath.matrix(E[:n, n].reshape(n, 1).tolist())
 
 
-def _check_aliasing(a_bar, T: float, where: str, what: str) -> None:
+def _check_aliasing(a_bar, T: float, where: str, what: str, time_unit: str = "s") -> None:
     """Refuse a sample time at which two modes of the chain alias (module docstring)."""
     lam = len(a_bar)
     Ap = np.zeros((lam, lam))
@@ -161,9 +161,9 @@ def _check_aliasing(a_bar, T: float, where: str, what: str) -> None:
             if k != 0 and abs(d - 2j * math.pi * k) < 1e-6:
                 fa, fb = (f"{complex(z).real:.6g}{complex(z).imag:+.6g}j" for z in (modes[a], modes[b]))
                 raise DesignError(
-                    f"{where}: at T = {T:g} the sampled {what} is not observable (nor the "
-                    f"input controllable): the modes {fa} and {fb} alias ((s1 - s2) T = 2 pi j "
-                    f"{k}, a mode with omega T = k pi); choose another sample time")
+                    f"{where}: at T = {T:g} {time_unit} the sampled {what} is not observable "
+                    f"(nor the input controllable): the modes {fa} and {fb} alias ((s1 - s2) T "
+                    f"= 2 pi j {k}, a mode with omega T = k pi); choose another sample time")
 
 
 def _poly_z(poles, T: float):
@@ -229,14 +229,15 @@ def _filter_gain(Phi, lam: int, k: int, tau: float, T: float) -> tuple:
 
 def channel_design(a_bar, T: float, *, outer=None, kind: str = "outer", form: str = "current",
                    observer=None, tau=None, order: int = 1, numeric: bool = False,
-                   where: str = "[design]") -> dict:
+                   where: str = "[design]", time_unit: str = "s") -> dict:
     """The exact discrete design of one output channel, as mpmath numbers.
 
     ``kind``: ``"outer"`` (``K`` only), ``"eso"`` (ESO gain ``L`` for ``observer``'s
     ``lam + 1`` poles), ``"implemented"`` (the same, and the implied ``tau``),
     ``"observer_ude"`` (``L = (Lx, g Lx_lam)`` of order ``lam + order``) or
     ``"measured"`` (the filter gain ``g``). ``numeric``: the pair in double precision
-    (the scans over ``T``), else with mpmath.
+    (the scans over ``T``), else with mpmath. ``where`` and ``time_unit`` (the plant's)
+    name the table and the unit of ``T`` in a refusal.
 
     Returns
     -------
@@ -246,17 +247,19 @@ def channel_design(a_bar, T: float, *, outer=None, kind: str = "outer", form: st
     """
     try:
         return _channel_design(a_bar, T, outer=outer, kind=kind, form=form, observer=observer,
-                               tau=tau, order=order, numeric=numeric, where=where)
+                               tau=tau, order=order, numeric=numeric, where=where,
+                               time_unit=time_unit)
     except DesignError as exc:
         if str(exc).startswith(where):
             raise
-        raise DesignError(f"{where}: at T = {T:g} {exc}") from None
+        raise DesignError(f"{where}: at T = {T:g} {time_unit} {exc}") from None
 
 
-def _channel_design(a_bar, T, *, outer, kind, form, observer, tau, order, numeric, where):
+def _channel_design(a_bar, T, *, outer, kind, form, observer, tau, order, numeric, where,
+                    time_unit):
     lam = len(a_bar)
     ext = {"outer": 0, "eso": 1, "implemented": 1}.get(kind, int(order))
-    _check_aliasing(a_bar, T, where, "pair of the chain")
+    _check_aliasing(a_bar, T, where, "pair of the chain", time_unit)
     with mpmath.workdps(_dps(T, lam + ext, 20 if numeric else 40)):
         Phi, Gam = (_pair_float if numeric else zoh_chain)(a_bar, T, ext)
         out = {"Phi": Phi, "Gamma": Gam, "ext": ext, "K": None, "m": None}
@@ -273,8 +276,8 @@ def _channel_design(a_bar, T, *, outer, kind, form, observer, tau, order, numeri
                 beta = 1 - L[lam] / L[lam - 1] * c if L[lam - 1] != 0 else mpmath.mpf(-1)
                 if not 0 < beta < 1:
                     raise DesignError(
-                        f"{where}.implemented_poles: at T = {T:g} the placed estimator has no "
-                        f"UDE filter pole inside (0, 1) (exp(-T/tau) = {float(beta):.4g}): no tau "
+                        f"{where}.implemented_poles: at T = {T:g} {time_unit} the placed "
+                        f"estimator has no UDE filter pole inside (0, 1) (exp(-T/tau) = {float(beta):.4g}): no tau "
                         "realises it; choose other poles or the ESO (observer_iol_eso)")
                 out["tau"] = -_mpf(T) / mpmath.log(beta)
         elif kind == "observer_ude":
@@ -325,10 +328,10 @@ def check_double(requested, M: np.ndarray, T: float, gains, where: str) -> tuple
     return placed
 
 
-def outer_design(a_bar, poles, T: float, where: str) -> tuple:
+def outer_design(a_bar, poles, T: float, where: str, time_unit: str = "s") -> tuple:
     """Eq. 6's gains ``m = K - a_bar`` (rationals) of the exact outer loop, and the placed
     poles mapped back (double: the conditioning check and ``outer_achieved``)."""
-    ch = channel_design(a_bar, T, outer=poles, where=where)
+    ch = channel_design(a_bar, T, outer=poles, where=where, time_unit=time_unit)
     m = tuple(to_rational(v) for v in ch["m"])
     Pf, Gf = _floats(ch["Phi"]), _floats(ch["Gamma"]).reshape(-1)
     K = np.array([float(v) for v in m]) + np.array([float(v) for v in a_bar])
@@ -342,41 +345,46 @@ def _error_matrix(Phi: np.ndarray, L: np.ndarray, form: str) -> np.ndarray:
     return Phi - np.outer(L, C @ Phi) if form == "current" else Phi - np.outer(L, C)
 
 
-def eso_design(a_bar, poles, T: float, form: str, where: str) -> tuple:
+def eso_design(a_bar, poles, T: float, form: str, where: str, time_unit: str = "s") -> tuple:
     """The ESO gain of ``form`` (rationals) and its placed poles mapped back (double)."""
-    ch = channel_design(a_bar, T, kind="eso", observer=poles, form=form, where=where)
+    ch = channel_design(a_bar, T, kind="eso", observer=poles, form=form, where=where,
+                        time_unit=time_unit)
     L = tuple(to_rational(v) for v in ch["L"])
     M = _error_matrix(_floats(ch["Phi"]), np.array([float(v) for v in L]), form)
     return L, check_double(poles, M, T, L, where)
 
 
-def implemented_design(a_bar, poles, T: float, form: str, where: str) -> tuple:
+def implemented_design(a_bar, poles, T: float, form: str, where: str,
+                       time_unit: str = "s") -> tuple:
     """``observer_iol_udem``'s ``implemented_poles``: the ESO gain (rationals), the implied
     ``tau`` and the placed poles mapped back."""
-    ch = channel_design(a_bar, T, kind="implemented", observer=poles, form=form, where=where)
+    ch = channel_design(a_bar, T, kind="implemented", observer=poles, form=form, where=where,
+                        time_unit=time_unit)
     L = tuple(to_rational(v) for v in ch["L"])
     M = _error_matrix(_floats(ch["Phi"]), np.array([float(v) for v in L]), form)
     return L, float(ch["tau"]), check_double(poles, M, T, L, where)
 
 
 def observer_ude_design(a_bar, poles, tau: float, order: int, T: float, form: str,
-                        where: str) -> tuple:
+                        where: str, time_unit: str = "s") -> tuple:
     """``observer_iol_udem`` in the paper's meaning: the gain ``(Lx, g Lx_lam)`` of order
     ``lam + order`` (rationals), and the observer's poles mapped back (``Phi_p - Lx C``
     or ``Phi_p - Lx C Phi_p``, double)."""
     lam = len(a_bar)
     ch = channel_design(a_bar, T, kind="observer_ude", observer=poles, tau=tau, order=order,
-                        form=form, where=where)
+                        form=form, where=where, time_unit=time_unit)
     L = tuple(to_rational(v) for v in ch["L"])
     Pxx = _floats(ch["Phi"])[:lam, :lam]
     M = _error_matrix(Pxx, np.array([float(v) for v in L[:lam]]), form)
     return L, check_double(poles, M, T, L[:lam], where)
 
 
-def measured_gain(a_bar, tau: float, order: int, T: float, where: str) -> tuple:
+def measured_gain(a_bar, tau: float, order: int, T: float, where: str,
+                  time_unit: str = "s") -> tuple:
     """The measured UDE's filter gain ``g`` (rationals) and the pair's rational parts
     ``(Phi, Gamma, g, c)`` the controller uses (module docstring)."""
-    ch = channel_design(a_bar, T, kind="measured", tau=tau, order=order, where=where)
+    ch = channel_design(a_bar, T, kind="measured", tau=tau, order=order, where=where,
+                        time_unit=time_unit)
     n = len(a_bar) + order
     return (sp.Matrix(n, n, lambda i, j: to_rational(ch["Phi"][i, j])),
             sp.Matrix(n, 1, lambda i, j: to_rational(ch["Gamma"][i, 0])),
@@ -464,7 +472,7 @@ def held_doc(plant) -> list:
 
 
 def discrete_measured_ude(b, ybars, w_applied, a_rows, *, tau, order, sample_time: float,
-                          w_held=None):
+                          w_held=None, time_unit: str = "s"):
     """The measured UDE in discrete time (module docstring), per output: ``(s, d_hat,
     x_next, init, state_doc, preds)`` with ``sigma`` as the state. ``w_applied[i]``: the
     channel's input as the plant got it; ``a_rows[i]``: the chain's ``a_bar``.
@@ -480,7 +488,7 @@ def discrete_measured_ude(b, ybars, w_applied, a_rows, *, tau, order, sample_tim
     for i, lam in enumerate(b.lams):
         k = int(order[i])
         Phi, Gam, g, c = measured_gain([float(v) for v in a_rows[i]], tau[i], k, sample_time,
-                                       "[design].ude")
+                                       "[design].ude", time_unit)
         sig = [sp.Symbol(f"s{len(s) + j}", real=True) for j in range(k)]
         s.extend(sig)
         x = ybars[i]

@@ -592,7 +592,8 @@ def design(analysis: Analysis, spec: DesignSpec | None = None) -> Design:
                 from .exact import outer_design
                 a_out = (analysis.ude_form.a_bar[i] if structure.model == "ude_form"
                          else [0.0] * lam)
-                mg, placed = outer_design([float(v) for v in a_out], req, T, where)
+                mg, placed = outer_design([float(v) for v in a_out], req, T, where,
+                                          analysis.plant.time_unit)
             else:
                 mg = outer_gains(coeffs)
                 limits.check_placed_poles(

@@ -87,7 +87,8 @@ def build_model_inversion(analysis, *, structure: str, m_gains, tau, order, real
         Bua = Bx * sp.Matrix(b.ua)
         s, d_list, x_next, init, state_doc, preds = discrete_measured_ude(
             b, ybars, [a_x[i] + Bua[i] for i in range(m)], [[0.0] * lam for lam in lams],
-            tau=tau, order=order, sample_time=sample_time, w_held=w_held)
+            tau=tau, order=order, sample_time=sample_time, w_held=w_held,
+            time_unit=analysis.plant.time_unit)
         if delay:
             yv, d_law = [p[0] for p in preds], [p[1] for p in preds]
         uses_meas_last = True

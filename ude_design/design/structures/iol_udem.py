@@ -125,7 +125,7 @@ class IolUdem(MeasuredUde):
             held = [sp.Symbol(f"s{ns + j}", real=True) for j in range(b.m)] if delay else []
             s, d_list, x_next, init, state_doc, preds = discrete_measured_ude(
                 b, ybars, w_applied, analysis.ude_form.a_bar, tau=tau, order=order,
-                sample_time=sample_time,
+                sample_time=sample_time, time_unit=analysis.plant.time_unit,
                 w_held=b.B0 * sp.Matrix(held) if delay else None)
             d_states = range(len(s))
             if delay:

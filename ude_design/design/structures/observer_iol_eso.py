@@ -122,7 +122,7 @@ class ObserverIolEso(Structure):
             # the discrete ESO of the form asked for, placed at exp(p T) (design/exact.py)
             from ..exact import eso_design
             l, achieved = eso_design([float(v) for v in a_bar], target, req.sample_time,
-                                     req.form, where)
+                                     req.form, where, req.analysis.plant.time_unit)
             return Estimator(L=l, requested=tuple(target), achieved=achieved, defaulted=defaulted,
                              implemented=True)
         l = eso_gains(a_bar, tc)

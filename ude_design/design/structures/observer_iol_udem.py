@@ -222,14 +222,14 @@ class ObserverIolUdem(Structure):
             a = [float(v) for v in a_bar]
             if implemented:
                 L, tau_d, achieved = implemented_design(a, req_poles, req.sample_time, req.form,
-                                                        where_o)
+                                                        where_o, tu)
                 tau = limits.check_time(tau_d, f"{where_o}.implemented_poles: the implied tau", tu)
             else:
                 if tau is None:
                     tau = 1.0 / max(abs(p) for p in req_poles)
                 tau = limits.check_time(tau, f"{where}.tau", tu)
                 L, achieved = observer_ude_design(a, req_poles, tau, order, req.sample_time,
-                                                  req.form, where_o)
+                                                  req.form, where_o, tu)
         else:
             achieved = eig_sorted(observer_matrix(a_bar, L))
         if tau is None:

@@ -214,6 +214,48 @@ def test_entry_runs_the_exit_handlers_registered_during_the_run(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["handler_ran"]    # the folder is gone
 
 
+def test_entry_reports_output_it_cannot_write(tmp_path):
+    """stdout on a full disk (block-buffered: PYTHONUNBUFFERED unset): the last flush
+    fails; one error line and exit 2, as main reports a failed write (Python's own exit
+    would be 120 with an "Exception ignored" report)."""
+    import os
+    import subprocess
+    import sys
+    if not os.path.exists("/dev/full"):
+        pytest.skip("no /dev/full on this system")
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
+    with open("/dev/full", "w") as full:
+        proc = subprocess.run([sys.executable, "-m", "ude_design", "analyze", "wing-rock"],
+                              stdout=full, stderr=subprocess.PIPE, text=True, timeout=120,
+                              cwd=tmp_path, env=env)
+    assert proc.returncode == 2
+    assert proc.stderr.startswith("error: cannot write the standard output (")
+    assert "ENOSPC" in proc.stderr and proc.stderr.count("\n") == 1
+
+
+def test_entry_in_another_program_is_a_plain_exit(tmp_path):
+    """A program that calls entry() in its own process (its argv[0] is not the command)
+    gets SystemExit and keeps its own exit: its code, its exit handlers."""
+    import subprocess
+    import sys
+    host = tmp_path / "host.py"
+    host.write_text(
+        "import atexit, pathlib, sys\n"
+        "atexit.register(lambda: pathlib.Path('host_handler').write_text('ran'))\n"
+        "from ude_design import cli\n"
+        "sys.argv = [sys.argv[0], '--version']\n"
+        "try:\n"
+        "    cli.entry()\n"
+        "except SystemExit as exc:\n"
+        "    print('entry exit', exc.code)\n"
+        "sys.exit(3)\n")
+    proc = subprocess.run([sys.executable, str(host)], capture_output=True, text=True,
+                          timeout=120, cwd=tmp_path)
+    assert proc.returncode == 3, proc.stderr
+    assert "entry exit 0" in proc.stdout
+    assert (tmp_path / "host_handler").read_text() == "ran"
+
+
 def test_entry_leaves_an_escaped_error_to_python(tmp_path):
     prelude = ("def main(argv=None):\n"
                "    raise RuntimeError('boom')\n"

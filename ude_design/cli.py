@@ -1030,6 +1030,15 @@ def main(argv: Sequence[str] | None = None) -> int:
 _EXIT_CODE: list = []
 
 
+def _is_the_command() -> bool:
+    """Whether this process is the ``ude-design`` command itself: started as the console
+    script or as ``python -m ude_design`` (``sys.argv[0]``), not a program that calls
+    :func:`entry` in its own process."""
+    argv0 = os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] else ""
+    return argv0 in ("ude-design", "ude-design.exe", "__main__.py") and (
+        argv0 != "__main__.py" or os.path.basename(os.path.dirname(sys.argv[0])) == "ude_design")
+
+
 def _exit_without_teardown() -> None:
     """The last exit handler of the ``ude-design`` process: once :func:`main` has
     returned, flush the standard streams and end the process without the interpreter's
@@ -1041,29 +1050,50 @@ def _exit_without_teardown() -> None:
     exit handlers run last registered first; the logging module's, registered when it
     was imported, is called here. Every file a verb writes is closed by then. Without
     a code (an interrupt, or an error that escaped :func:`main`) the exit is Python's
-    own, traceback included.
+    own, traceback included. Output that cannot be written at the last flush ends the
+    command as a write error does (one line, exit 2; a closed pipe, as ``| head``
+    makes, keeps the code, as :func:`main` does).
     """
     if not _EXIT_CODE:
         return
+    code = _EXIT_CODE[0]
     if "logging" in sys.modules:
         sys.modules["logging"].shutdown()
-    for stream in (sys.stdout, sys.stderr):
+    try:
+        sys.stdout.flush()
+    except BrokenPipeError:
+        pass
+    except OSError as exc:
+        from .outdir import write_failure
+        message = " ".join(str(write_failure(exc, "the standard output")).split())
         try:
-            stream.flush()
-        except (OSError, ValueError):       # a closed pipe or stream: nothing to keep
+            print(f"error: {message}", file=sys.stderr)
+        except (OSError, ValueError):
             pass
-    os._exit(_EXIT_CODE[0])
+        code = 2
+    except ValueError:                      # a closed stream: nothing to keep
+        pass
+    try:
+        sys.stderr.flush()
+    except (OSError, ValueError):
+        pass
+    os._exit(code)
 
 
 def entry() -> None:
     """The ``ude-design`` console command (and ``python -m ude_design``): :func:`main`
-    on ``sys.argv``, its code as the process's exit status, and an exit that skips the
-    interpreter's teardown (:func:`_exit_without_teardown`). A program calling the
-    tool from Python calls :func:`main`, which returns the code and exits nothing."""
-    import atexit
-    atexit.register(_exit_without_teardown)
+    on ``sys.argv``, its code as the process's exit status, and, when the process is
+    the command itself, an exit that skips the interpreter's teardown
+    (:func:`_exit_without_teardown`). A program calling the tool from Python calls
+    :func:`main`, which returns the code and exits nothing; one that calls
+    :func:`entry` in its own process gets a plain ``SystemExit``."""
+    command = _is_the_command()
+    if command:
+        import atexit
+        atexit.register(_exit_without_teardown)
     code = main()
-    _EXIT_CODE.append(code)
+    if command:
+        _EXIT_CODE.append(code)
     sys.exit(code)
 
 

@@ -135,7 +135,72 @@ def test_min_cost_assignment_matches_eigenvalues_and_huge_costs():
 def test_min_cost_assignment_refusals_and_empty():
     with pytest.raises(ValueError, match="2-D"):
         min_cost_assignment(np.zeros(3))
-    with pytest.raises(ValueError, match="not finite"):
-        min_cost_assignment(np.array([[1.0, np.inf]]))
+    with pytest.raises(ValueError, match="infeasible"):
+        min_cost_assignment(np.array([[1.0, np.inf], [np.inf, np.inf]]))
     rows, cols = min_cost_assignment(np.zeros((0, 3)))
     assert rows.size == cols.size == 0
+
+
+# ------------------------------------------------------------------ edges (review)
+def test_brent_root_refuses_a_nan_end_and_stops_at_maxiter():
+    with pytest.raises(ValueError, match="NaN"):
+        brent_root(lambda x: math.nan if x == 0 else x + 1.0, 0.0, 1.0)
+    # out of steps: the best point so far, inside the bracket, nearer than the ends
+    calls = []
+    x = brent_root(lambda x: (calls.append(x), math.atan(x - 0.3))[1], -1e6, 1e6,
+                   xtol=1e-300, rtol=1e-15, maxiter=5)
+    assert len(calls) == 5 + 2
+    assert -1e6 < x < 1e6 and abs(math.atan(x - 0.3)) < math.atan(1e6)
+
+
+def test_brent_minimum_moves_off_a_nan_start_and_keeps_maxiter():
+    # the first point (0.382 of the way) is NaN; the minimum at 0.7 is found all the same
+    x, fx = brent_minimum(lambda x: math.nan if x < 0.5 else (x - 0.7) ** 2, 0.0, 1.0,
+                          xatol=1e-10)
+    assert abs(x - 0.7) <= 1e-7 and fx == (x - 0.7) ** 2
+    x, fx = brent_minimum(lambda x: math.nan, 0.0, 1.0)
+    assert fx == math.inf
+    for maxiter in (2, 3, 10):
+        calls = []
+        brent_minimum(lambda x: (calls.append(x), (x - 0.123) ** 2)[1], 0.0, 1.0,
+                      xatol=1e-14, maxiter=maxiter)
+        ref = minimize_scalar(lambda x: (x - 0.123) ** 2, bounds=(0.0, 1.0), method="bounded",
+                              options={"xatol": 1e-14, "maxiter": maxiter})
+        assert len(calls) == ref.nfev <= max(maxiter, 2)
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_min_cost_assignment_reads_inf_as_a_forbidden_pair(seed):
+    rng = np.random.default_rng(100 + seed)
+    n, m = rng.integers(1, 7, size=2)
+    C = rng.random((n, m))
+    C[rng.random((n, m)) < 0.4] = np.inf
+    try:
+        r2, c2 = linear_sum_assignment(C)
+    except ValueError:
+        with pytest.raises(ValueError, match="infeasible"):
+            min_cost_assignment(C)
+        return
+    rows, cols = min_cost_assignment(C)
+    _check_matching(C, rows, cols)
+    assert np.all(np.isfinite(C[rows, cols]))
+    assert abs(C[rows, cols].sum() - C[r2, c2].sum()) <= 1e-12 * max(1.0, C[r2, c2].sum())
+
+
+def test_min_cost_assignment_refuses_nan_and_minus_inf():
+    for bad in (np.nan, -np.inf):
+        with pytest.raises(ValueError, match="NaN or -inf"):
+            min_cost_assignment(np.array([[1.0, bad]]))
+
+
+def test_placed_poles_far_from_a_requested_zero_are_a_design_error():
+    # the shift relative to a requested pole at 0 is infinite: refused by the limit, not a
+    # traceback from the matching
+    import warnings
+    from ude_design.design import limits
+    from ude_design.errors import DesignError
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for req, placed in (([0.0, -1.0], [0.0, -2e8]), ([0.0, 0.0], [-2e8, -3e8])):
+            with pytest.raises(DesignError, match="beyond what double precision holds"):
+                limits.check_placed_poles(req, np.poly(placed), [1.0, 2.0], "[design].outer")

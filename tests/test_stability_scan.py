@@ -164,3 +164,16 @@ def test_a_loop_lapack_cannot_solve_is_nan_and_spares_the_others(loop, monkeypat
     calls.clear()
     with pytest.raises(np.linalg.LinAlgError):       # one sample time: the error stays
         sampled_eigvals_each(ctrl, plant, Ts[:1], "euler", delay)
+
+
+def test_a_singular_tustin_sample_time_is_inf_and_spares_the_others():
+    # a controller mode at a = 20: I - T A / 2 is singular at T = 0.1
+    A = np.array([[20.0, 0.0], [1.0, -3.0]])
+    Ts = np.array([0.05, 0.1, 0.2])
+    Ad, Bd = numeric_pair_each(A, Ts, "tustin")
+    assert not np.isfinite(Ad[1]).any() and not np.isfinite(Bd[1]).any()
+    for k in (0, 2):
+        ref_A, ref_B = _pair_here(A, Ts[k], "tustin")
+        assert np.allclose(Ad[k], ref_A, rtol=1e-12) and np.allclose(Bd[k], ref_B, rtol=1e-12)
+    with pytest.raises(np.linalg.LinAlgError):       # one sample time: the error stays
+        numeric_pair_each(A, Ts[1:2], "tustin")

@@ -25,14 +25,15 @@ def min_cost_assignment(cost) -> tuple[np.ndarray, np.ndarray]:
     total cost, with ``min(n_rows, n_cols)`` pairs, ``rows`` increasing (the convention
     of ``scipy.optimize.linear_sum_assignment``).
 
-    ``cost`` is a real 2-D array of finite entries (a caller that has infinite costs
-    replaces them by a large finite one). Raises ``ValueError`` otherwise.
+    ``cost`` is a real 2-D array; an entry of ``+inf`` is a pair that may not be matched.
+    Raises ``ValueError`` for NaN or ``-inf`` entries, and when no matching avoids the
+    forbidden pairs (the cost matrix is infeasible), as SciPy does.
     """
     C = np.asarray(cost, dtype=float)
     if C.ndim != 2:
         raise ValueError(f"the cost matrix must be 2-D, not of shape {C.shape}")
-    if not np.all(np.isfinite(C)):
-        raise ValueError("the cost matrix has an entry that is not finite")
+    if np.any(np.isnan(C)) or np.any(C == -np.inf):
+        raise ValueError("the cost matrix has a NaN or -inf entry")
     flip = C.shape[0] > C.shape[1]
     if flip:
         C = C.T
@@ -49,7 +50,7 @@ def min_cost_assignment(cost) -> tuple[np.ndarray, np.ndarray]:
         i, reach, sink = start, 0.0, -1
         while sink < 0:
             row_seen[i] = True
-            through = reach + C[i] - u[i] - v
+            through = reach + C[i] - u[i] - v     # +inf on a forbidden pair (u, v finite)
             better = ~col_done & (through < dist)
             dist[better] = through[better]
             via[better] = i
@@ -61,6 +62,9 @@ def min_cost_assignment(cost) -> tuple[np.ndarray, np.ndarray]:
             if free.size:
                 j = int(free[0])
             reach = float(open_dist[j])
+            if reach == np.inf:
+                raise ValueError("the cost matrix is infeasible: every matching takes a "
+                                 "forbidden (+inf) pair")
             col_done[j] = True
             if row_of[j] < 0:
                 sink = j

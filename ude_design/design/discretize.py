@@ -118,13 +118,34 @@ def numeric_pair_each(A: np.ndarray, Ts, method: str) -> tuple[np.ndarray, np.nd
             P = P @ TA
         return Ad, Bd
     if method == "tustin":
-        M = np.linalg.inv(I - T * A / 2)
-        return M @ (I + T * A / 2), M * T
+        M = _inv_each(I - T * A / 2)
+        with np.errstate(invalid="ignore"):   # inf x 0 of a singular sample time: NaN
+            return M @ (I + T * A / 2), M * T
     aug = np.zeros((2 * n, 2 * n))
     aug[:n, :n] = A
     aug[:n, n:] = I
     E = expm_scaled_each(aug, T.ravel())
     return E[:, :n, :n], E[:, :n, n:]
+
+
+def _inv_each(S: np.ndarray) -> np.ndarray:
+    """The inverse of every matrix of the stack ``S``; one that is singular (tustin's
+    ``I - T A / 2`` at ``T = 2 / a`` for a real eigenvalue ``a > 0``) gives ``inf`` (and
+    the pair built on it no finite entry), so its loop counts as unstable, and the
+    others keep theirs. With one matrix the error is
+    raised, as :func:`numpy.linalg.inv` raises it."""
+    try:
+        return np.linalg.inv(S)
+    except np.linalg.LinAlgError:
+        if S.shape[0] == 1:
+            raise
+    out = np.full(S.shape, np.inf)
+    for k, Sk in enumerate(S):
+        try:
+            out[k] = np.linalg.inv(Sk)
+        except np.linalg.LinAlgError:
+            pass
+    return out
 
 
 def expm_scaled(M: np.ndarray) -> np.ndarray:

@@ -316,9 +316,13 @@ def check_placed_poles(requested, coeffs, gains, where: str) -> float:
     if placed is None or placed.size != req.size or not np.all(np.isfinite(placed)):
         shift = math.inf
     else:
-        cost = np.abs(req[:, None] - placed[None, :]) / np.maximum(np.abs(req), 1e-300)[:, None]
-        r, k = min_cost_assignment(cost)
-        shift = float(cost[r, k].max())
+        with np.errstate(over="ignore"):     # a pole far from a requested 0: +inf, unmatched
+            cost = np.abs(req[:, None] - placed[None, :]) / np.maximum(np.abs(req), 1e-300)[:, None]
+        try:
+            r, k = min_cost_assignment(cost)
+            shift = float(cost[r, k].max())
+        except ValueError:                  # no pairing avoids an infinite shift
+            shift = math.inf
     if shift > POLE_SHIFT_LIMIT:
         biggest = float(np.max(np.abs(g))) if g.size else 0.0
         mags = np.abs(req)

@@ -21,6 +21,10 @@ from collections.abc import Callable
 __all__ = ["brent_root", "brent_minimum"]
 
 _EPS = 2.220446049250313e-16
+#: The relative part of the bounded search's tolerance, ``sqrt(eps)`` with ``eps``
+#: written as 2.2e-16, as in SciPy's ``fminbound``: the same constant takes the same
+#: steps, so a peak refined here is the one the SciPy search found.
+_ROOT_EPS_MIN = math.sqrt(2.2e-16)
 _GOLDEN = 0.5 * (3.0 - math.sqrt(5.0))      # 1 - 1/phi: the golden-section step
 
 
@@ -31,11 +35,18 @@ def brent_root(f: Callable[[float], float], a: float, b: float, *, xtol: float =
     Brent's ``zero``: each step is the inverse quadratic through the last three points
     (the secant through two), taken only while it stays inside the bracket and shrinks
     it fast enough, and a bisection otherwise. It stops when the bracket is within
-    ``xtol + rtol |x|`` of the best point, or after ``maxiter`` evaluations.
+    ``xtol + rtol |x|`` of the best point; after ``maxiter`` steps (``maxiter + 2``
+    evaluations) it returns the best point so far, where ``scipy.optimize.brentq``
+    raises (the margins refine a crossing the grid has already bracketed: the best
+    point of 100 steps is far inside any tolerance they need).
 
-    Raises ``ValueError`` when the ends do not bracket a sign change.
+    Raises ``ValueError`` when the ends do not bracket a sign change, or when ``f`` is
+    NaN at an end.
     """
     fa, fb = float(f(a)), float(f(b))
+    for end, value in ((a, fa), (b, fb)):
+        if math.isnan(value):
+            raise ValueError(f"f({end!r}) is NaN: no bracket")
     if fa == 0.0:
         return float(a)
     if fb == 0.0:
@@ -84,15 +95,20 @@ def brent_minimum(f: Callable[[float], float], lo: float, hi: float, *, xatol: f
     while it falls inside the interval and shrinks fast enough; a golden-section step
     into the larger part otherwise. It stops when the interval is within about
     ``2 (sqrt(eps) |x| + xatol / 3)`` of the best point, or after ``maxiter``
-    evaluations. A NaN value counts as worse than any number.
+    evaluations (at least 2). A NaN value counts as worse than any number, the first
+    one included (it is taken as ``+inf``, so the search moves off it; the answer is
+    then ``+inf`` if no point had a number).
     """
-    root_eps = math.sqrt(_EPS)
+    def value(t):
+        y = float(f(t))
+        return math.inf if math.isnan(y) else y
+    root_eps = _ROOT_EPS_MIN
     a, b = float(lo), float(hi)
     x = w = v = a + _GOLDEN * (b - a)      # best, second best, previous second best
-    fx = float(f(x))
+    fx = value(x)
     fw = fv = fx
     d = e = 0.0                            # this step, the one before last
-    for _ in range(maxiter):
+    for _ in range(max(int(maxiter) - 1, 1)):
         m = 0.5 * (a + b)
         tol = root_eps * abs(x) + xatol / 3.0
         if abs(x - m) <= 2.0 * tol - 0.5 * (b - a):
@@ -117,7 +133,7 @@ def brent_minimum(f: Callable[[float], float], lo: float, hi: float, *, xatol: f
             e = (a - x) if x >= m else (b - x)
             d = _GOLDEN * e
         u = x + (d if abs(d) >= tol else math.copysign(tol, d) if d != 0 else tol)
-        fu = float(f(u))
+        fu = value(u)
         if fu <= fx:                       # u is the new best point
             if u >= x:
                 a = x

@@ -871,7 +871,8 @@ def _crossings(H, w, Hs, *, ends=()) -> tuple:
             delays.append(float(np.deg2rad(np.remainder(p, 360.0)) / wc))
     im = Hs.imag
     for k in range(len(w) - 1):
-        if np.sign(im[k]) != np.sign(im[k + 1]) and im[k + 1] != 0:
+        if np.sign(im[k]) != np.sign(im[k + 1]) and im[k + 1] != 0 \
+                and np.isfinite(im[k]) and np.isfinite(im[k + 1]):
             wp = bisect(lambda x: H(x).imag, w[k], w[k + 1])
             h = H(wp)
             if h.real < 0:

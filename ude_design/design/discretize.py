@@ -128,24 +128,32 @@ def numeric_pair_each(A: np.ndarray, Ts, method: str) -> tuple[np.ndarray, np.nd
     return E[:, :n, :n], E[:, :n, n:]
 
 
-def _inv_each(S: np.ndarray) -> np.ndarray:
-    """The inverse of every matrix of the stack ``S``; one that is singular (tustin's
-    ``I - T A / 2`` at ``T = 2 / a`` for a real eigenvalue ``a > 0``) gives ``inf`` (and
-    the pair built on it no finite entry), so its loop counts as unstable, and the
-    others keep theirs. With one matrix the error is
-    raised, as :func:`numpy.linalg.inv` raises it."""
+def each_matrix(fn, S: np.ndarray, failed) -> list:
+    """``fn`` (a LAPACK routine of NumPy's) of every matrix of the stack ``S``: in one
+    call, or, where LAPACK cannot finish the stack, matrix by matrix, a matrix it fails
+    on giving ``failed``, so that one sample time of a scan (far past the stable range,
+    or exactly where a matrix is singular) does not end the scan nor change the others.
+    With one matrix the error is raised, as ``fn`` raises it."""
     try:
-        return np.linalg.inv(S)
+        return list(fn(S))
     except np.linalg.LinAlgError:
         if S.shape[0] == 1:
             raise
-    out = np.full(S.shape, np.inf)
-    for k, Sk in enumerate(S):
+    out = []
+    for Sk in S:
         try:
-            out[k] = np.linalg.inv(Sk)
+            out.append(fn(Sk))
         except np.linalg.LinAlgError:
-            pass
+            out.append(failed)
     return out
+
+
+def _inv_each(S: np.ndarray) -> np.ndarray:
+    """The inverse of every matrix of the stack ``S`` (:func:`each_matrix`); one that is
+    singular (tustin's ``I - T A / 2`` at ``T = 2 / a`` for a real eigenvalue ``a > 0``)
+    gives ``inf`` (and the pair built on it no finite entry), so its loop counts as
+    unstable."""
+    return np.array(each_matrix(np.linalg.inv, S, np.full(S.shape[1:], np.inf)))
 
 
 def expm_scaled(M: np.ndarray) -> np.ndarray:

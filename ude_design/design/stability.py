@@ -52,7 +52,7 @@ from ..errors import DesignError, require
 from ..model.analysis import UdeDesignWarning
 from . import structures
 from .assignment import min_cost_assignment
-from .discretize import EMULATIONS, expm_scaled_each, numeric_pair_each
+from .discretize import EMULATIONS, each_matrix, expm_scaled_each, numeric_pair_each
 from .hinf import peak_gain
 from .scalar import brent_minimum, brent_root
 from .equilibrium import ControllerFunctions, LoopPoint, loop_equilibrium
@@ -353,29 +353,23 @@ def sampled_eigvals_each(ctrl, plant, Ts, method: str, delay_samples: int = 0, *
     idx = np.flatnonzero(ok)
     if not idx.size:
         return out
-    Dsc = D[idx] * d[None, None, :] / d[None, :, None]
-    try:
-        z = list(np.linalg.eigvals(Dsc))
-    except np.linalg.LinAlgError:
-        if D.shape[0] == 1:
-            raise
-        # one sample time's loop (far past the stable range, entries near overflow)
-        # defeats LAPACK: it alone is NaN, and the others keep their spectra
-        z = []
-        for M in Dsc:
-            try:
-                z.append(np.linalg.eigvals(M))
-            except np.linalg.LinAlgError:
-                z.append(np.array([np.nan], complex))
+    # a loop LAPACK cannot solve (far past the stable range, entries near overflow) is
+    # NaN alone; the others keep their spectra
+    z = each_matrix(np.linalg.eigvals, D[idx] * d[None, None, :] / d[None, :, None],
+                    np.array([np.nan], complex))
     for i, zi in zip(idx, z):
         out[i] = zi
     return out
 
 
+def _radius(z) -> float:
+    """The spectral radius of the eigenvalues ``z`` (0 for none)."""
+    return float(np.max(np.abs(z))) if np.size(z) else 0.0
+
+
 def _sampled_rho(ctrl, plant, T: float, method: str, delay_samples: int = 0, *,
                  scaling: np.ndarray | None = None) -> float:
-    z = sampled_eigvals(ctrl, plant, T, method, delay_samples, scaling=scaling)
-    return float(np.max(np.abs(z))) if z.size else 0.0
+    return _radius(sampled_eigvals(ctrl, plant, T, method, delay_samples, scaling=scaling))
 
 
 def loop_rates(ctrl, plant) -> tuple[float, float]:
@@ -436,7 +430,7 @@ def _max_stable_T(ctrl, plant, method: str, continuous_stable: bool | None,
         if callable(ctrl):              # a redesign per T: one at a time, stop at the first
             return [rho_at(Ts[0])]
         zs = sampled_eigvals_each(ctrl, plant, Ts, method, delay, scaling=scaling)
-        return [float(np.max(np.abs(z))) if z.size else 0.0 for z in zs]
+        return [_radius(z) for z in zs]
     grid = _per_decade(1e-4 / w_hi, 1e4 / w_lo, per_decade)
     first_bad = None
     i = 0
@@ -557,9 +551,9 @@ def _matches(cont, disc, T, extra: int = 0) -> bool:
 def _recommended(ctrl, plant, cont_eigs, method, delay: int = 0) -> float | None:
     best = None
     w_lo, w_hi = loop_rates(ctrl, plant)
-    for T in series_125(1e-4 / w_hi, 10.0 / w_lo):
-        z = sampled_eigvals(ctrl, plant, T, method, delay)
-        if not z.size or np.max(np.abs(z)) >= 1:
+    series = series_125(1e-4 / w_hi, 10.0 / w_lo)
+    for T, z in zip(series, sampled_eigvals_each(ctrl, plant, series, method, delay)):
+        if not z.size or not _radius(z) < 1:       # NaN: a loop LAPACK could not solve
             continue
         if _matches(cont_eigs, z, T, len(z) - len(cont_eigs) if delay else 0):
             best = T
@@ -589,7 +583,7 @@ def _recommended_exact(design, at_T, plant, delay: int = 0) -> float | None:
         except DesignError:
             continue
         z = sampled_eigvals(ctrl, plant, T, "exact", delay)
-        if not z.size or np.max(np.abs(z)) >= 1:
+        if not z.size or not _radius(z) < 1:
             continue
         if _matches(cont_eigs, z, T, len(z) - len(cont_eigs) if delay else 0):
             best = T

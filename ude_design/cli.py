@@ -1034,9 +1034,11 @@ def _is_the_command() -> bool:
     """Whether this process is the ``ude-design`` command itself: started as the console
     script or as ``python -m ude_design`` (``sys.argv[0]``), not a program that calls
     :func:`entry` in its own process."""
-    argv0 = os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] else ""
-    return argv0 in ("ude-design", "ude-design.exe", "__main__.py") and (
-        argv0 != "__main__.py" or os.path.basename(os.path.dirname(sys.argv[0])) == "ude_design")
+    path = sys.argv[0] if sys.argv else ""
+    name = os.path.basename(path)
+    if name == "__main__.py":
+        return os.path.basename(os.path.dirname(path)) == "ude_design"
+    return name in ("ude-design", "ude-design.exe")
 
 
 def _exit_without_teardown() -> None:

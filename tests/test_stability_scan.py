@@ -92,6 +92,14 @@ def loop(request):
     return st.matrices["controller"], st.matrices["plant_ude_form"], delay, name
 
 
+def _same_polynomial(z1, z2, rel: float = 1e-9) -> None:
+    """The monic polynomials with roots ``z1`` and ``z2`` agree coefficient by coefficient
+    to ``rel`` of their largest coefficient."""
+    p1, p2 = np.poly(np.asarray(z1, complex)), np.poly(np.asarray(z2, complex))
+    assert p1.shape == p2.shape
+    assert np.max(np.abs(p1 - p2)) <= rel * max(np.max(np.abs(p1)), np.max(np.abs(p2)))
+
+
 def test_stacked_eigenvalues_are_those_of_each_sample_time(loop):
     ctrl, plant, delay, _ = loop
     Ts = np.logspace(-5, -1, 9)
@@ -100,9 +108,9 @@ def test_stacked_eigenvalues_are_those_of_each_sample_time(loop):
         assert len(each) == len(Ts)
         for T, z in zip(Ts, each):
             one = sampled_eigvals(ctrl, plant, T, method, delay)
-            # one loop matrix, two LAPACK calls: the same spectrum to rounding
-            scale = max(1.0, float(np.max(np.abs(one))))
-            assert np.sort_complex(z) == pytest.approx(np.sort_complex(one), abs=1e-9 * scale)
+            # one loop matrix, two LAPACK calls: the same spectrum to rounding, compared
+            # as characteristic polynomials (a repeated root splits by about sqrt(eps))
+            _same_polynomial(z, one)
 
 
 def _sequential_max_stable_T(ctrl, plant, method, delay):
@@ -160,7 +168,7 @@ def test_a_loop_lapack_cannot_solve_is_nan_and_spares_the_others(loop, monkeypat
     got = sampled_eigvals_each(ctrl, plant, Ts, "euler", delay)
     assert np.all(np.isnan(got[1]))
     for k in (0, 2):
-        assert np.array_equal(np.sort_complex(got[k]), np.sort_complex(good[k]))
+        _same_polynomial(got[k], good[k])
     calls.clear()
     with pytest.raises(np.linalg.LinAlgError):       # one sample time: the error stays
         sampled_eigvals_each(ctrl, plant, Ts[:1], "euler", delay)
